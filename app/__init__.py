@@ -1,0 +1,1 @@
+"""The graspmap application: CLI, acquisition -> mapping pipeline, Rerun streaming."""

@@ -1,0 +1,283 @@
+"""The experiment configuration: one frozen dataclass, loaded from TOML, overridden by CLI flags.
+
+Precedence: defaults < TOML file < flags. The effective config is saved beside every recording
+(`session.toml`) by `to_toml`, and `load_config` reads that file back.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+
+class ConfigError(ValueError):
+    """A config value that is missing, of the wrong type or out of range; the message names it."""
+
+
+DEFAULT_FINGERS: dict[int, str] = {1: "thumb", 2: "index", 3: "middle"}
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    """Every parameter of an experiment.
+
+    Workspace: a cube of `side_cm` whose minimum corner is `origin_cm` in the tracker frame (axes
+    parallel to the tracker's), cut into cells of `cell_cm`.
+    """
+
+    # --- map (the seed paper's values by default)
+    side_cm: float = 35.0
+    cell_cm: float = 0.5
+    sigma_cm: float = 0.2
+    threshold: float = 0.7
+    origin_cm: tuple[float, float, float] = (12.5, -17.5, -33.0)
+    sensor_model: str = "paper"  # paper | decay | hit
+    p_hit: float = 0.7  # for the decay and hit models
+    # --- session
+    interval_s: float = 1.0
+    fingers: Mapping[int, str] = field(default_factory=lambda: dict(DEFAULT_FINGERS))
+    # --- device
+    hemisphere: tuple[float, float, float] = (0.0, 0.0, -1.0)  # zenith; tracker +Z is down
+    rate_hz: float = 15.0  # polling rate; ignored when continuous_hz is set
+    continuous_hz: int | None = None  # 120 or 240 for continuous output
+    baud: int = 115200
+    orientation: bool = False  # also ask for orientation (quaternion) of every station
+    accept_flagged: bool = False  # map samples whose record carries a runtime error flag
+    # --- past the seed (object-frame mapping, contact gating, vision)
+    reference_station: int | None = None
+    contact: str | None = None  # None | "stylus" | "sync"
+    cloud_sigma_cm: float = 0.3
+    camera_from_tracker: tuple[float, ...] | None = None  # 16 numbers, row-major 4x4; None = identity
+
+    @property
+    def cells_per_axis(self) -> int:
+        """Cells along each axis of the workspace cube."""
+        return int(round(self.side_cm / self.cell_cm))
+
+    def finger_name(self, station: int) -> str:
+        """The configured name of a station, or `station<N>` when unnamed."""
+        return self.fingers.get(int(station), f"station{int(station)}")
+
+    @property
+    def stations(self) -> tuple[int, ...]:
+        """Stations to activate: the fingers, then the reference station when configured."""
+        st = sorted(int(s) for s in self.fingers)
+        if self.reference_station is not None and self.reference_station not in st:
+            st.append(int(self.reference_station))
+        return tuple(st)
+
+    def replace(self, **changes: Any) -> ExperimentConfig:
+        """A validated copy with some fields changed."""
+        return validate(dataclasses.replace(self, **changes))
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain TOML-friendly values (None fields left out, finger keys as strings)."""
+        out: dict[str, Any] = {}
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if v is None:
+                continue
+            if f.name == "fingers":
+                v = {str(k): str(n) for k, n in sorted(v.items())}
+            elif isinstance(v, tuple):
+                v = list(v)
+            out[f.name] = v
+        return out
+
+
+_FIELDS = {f.name: f for f in dataclasses.fields(ExperimentConfig)}
+
+
+def _num(name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ConfigError(f"config {name} is {value!r}, expected a number")
+    if not math.isfinite(value):
+        raise ConfigError(f"config {name} is {value!r}, expected a finite number")
+    return float(value)
+
+
+def _vec(name: str, value: Any, n: int) -> tuple[float, ...]:
+    if isinstance(value, str):
+        parts: list[Any] = [p.strip() for p in value.split(",")]
+        try:
+            value = [float(p) for p in parts]
+        except ValueError:
+            raise ConfigError(
+                f"config {name} is {value!r}, expected {n} comma-separated numbers"
+            ) from None
+    if not isinstance(value, list | tuple) or len(value) != n:
+        raise ConfigError(f"config {name} is {value!r}, expected {n} numbers")
+    return tuple(_num(f"{name}[{i}]", v) for i, v in enumerate(value))
+
+
+def _coerce(name: str, value: Any) -> Any:
+    """Turn a TOML or flag value into the field's type, or raise ConfigError naming it."""
+    if name in ("side_cm", "cell_cm", "sigma_cm", "threshold", "p_hit", "interval_s",
+                "rate_hz", "cloud_sigma_cm"):
+        return _num(name, value)
+    if name in ("origin_cm", "hemisphere"):
+        return _vec(name, value, 3)
+    if name == "camera_from_tracker":
+        return None if value is None else _vec(name, value, 16)
+    if name in ("baud",):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"config {name} is {value!r}, expected an integer")
+        return value
+    if name in ("continuous_hz", "reference_station"):
+        if value is None:
+            return None
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"config {name} is {value!r}, expected an integer")
+        return value
+    if name in ("orientation", "accept_flagged"):
+        if not isinstance(value, bool):
+            raise ConfigError(f"config {name} is {value!r}, expected true or false")
+        return value
+    if name in ("sensor_model", "contact"):
+        if value is None and name == "contact":
+            return None
+        if not isinstance(value, str):
+            raise ConfigError(f"config {name} is {value!r}, expected a string")
+        return value
+    if name == "fingers":
+        if not isinstance(value, Mapping):
+            raise ConfigError(f"config fingers is {value!r}, expected a table station = \"name\"")
+        out: dict[int, str] = {}
+        for k, v in value.items():
+            try:
+                st = int(k)
+            except (TypeError, ValueError):
+                raise ConfigError(f"config fingers key {k!r} is not a station number 1-16") from None
+            if not isinstance(v, str) or not v.isidentifier():
+                raise ConfigError(
+                    f"config fingers.{k} is {v!r}, expected a name of letters, digits and _"
+                )
+            out[st] = v
+        return out
+    raise ConfigError(f"unknown config key {name!r}; known keys: {', '.join(sorted(_FIELDS))}")
+
+
+def validate(cfg: ExperimentConfig) -> ExperimentConfig:
+    """Check ranges and relations; return `cfg` unchanged or raise ConfigError naming the value."""
+    def need(ok: bool, msg: str) -> None:
+        if not ok:
+            raise ConfigError(msg)
+
+    need(cfg.side_cm > 0, f"config side_cm is {cfg.side_cm}, expected > 0")
+    need(cfg.cell_cm > 0, f"config cell_cm is {cfg.cell_cm}, expected > 0")
+    n = cfg.side_cm / cfg.cell_cm
+    need(abs(n - round(n)) < 1e-9 * max(1.0, n),
+         f"config side_cm / cell_cm is {cfg.side_cm} / {cfg.cell_cm}, expected a whole number of cells")
+    need(round(n) <= 2000, f"config side_cm / cell_cm gives {round(n)} cells per axis, expected <= 2000")
+    need(cfg.sigma_cm > 0, f"config sigma_cm is {cfg.sigma_cm}, expected > 0")
+    need(0.5 < cfg.threshold < 1.0, f"config threshold is {cfg.threshold}, expected 0.5 < threshold < 1")
+    need(0.5 < cfg.p_hit < 1.0, f"config p_hit is {cfg.p_hit}, expected 0.5 < p_hit < 1")
+    need(cfg.interval_s > 0, f"config interval_s is {cfg.interval_s}, expected > 0")
+    need(cfg.sensor_model in ("paper", "decay", "hit"),
+         f"config sensor_model is {cfg.sensor_model!r}, expected paper, decay or hit")
+    need(len(cfg.fingers) > 0, "config fingers is empty, expected at least one station")
+    for st in cfg.fingers:
+        need(1 <= st <= 16, f"config fingers station {st}, expected 1-16")
+    names = list(cfg.fingers.values())
+    need(len(set(names)) == len(names), f"config fingers names {names} repeat, expected distinct")
+    need(cfg.rate_hz > 0 and cfg.rate_hz <= 240, f"config rate_hz is {cfg.rate_hz}, expected 0 < rate <= 240")
+    need(cfg.continuous_hz in (None, 120, 240),
+         f"config continuous_hz is {cfg.continuous_hz}, expected 120 or 240")
+    need(cfg.baud in (9600, 19200, 38400, 57600, 115200),
+         f"config baud is {cfg.baud}, expected 9600, 19200, 38400, 57600 or 115200")
+    if cfg.reference_station is not None:
+        need(1 <= cfg.reference_station <= 16,
+             f"config reference_station is {cfg.reference_station}, expected 1-16")
+        need(cfg.reference_station not in cfg.fingers,
+             f"config reference_station {cfg.reference_station} is also a finger, expected another station")
+    need(cfg.contact in (None, "stylus", "sync"),
+         f"config contact is {cfg.contact!r}, expected stylus or sync")
+    need(cfg.cloud_sigma_cm > 0, f"config cloud_sigma_cm is {cfg.cloud_sigma_cm}, expected > 0")
+    return cfg
+
+
+def config_from_mapping(values: Mapping[str, Any], base: ExperimentConfig | None = None,
+                        source: str = "config") -> ExperimentConfig:
+    """Apply `values` (TOML tables flattened or not) over `base`; unknown keys are errors."""
+    flat: dict[str, Any] = {}
+    for key, value in values.items():
+        # sections are only for readability: [map], [session], [device] ... flatten them
+        if isinstance(value, Mapping) and key != "fingers" and key not in _FIELDS:
+            for k2, v2 in value.items():
+                flat[k2] = v2
+        else:
+            flat[key] = value
+    changes: dict[str, Any] = {}
+    for key, value in flat.items():
+        try:
+            changes[key] = _coerce(key, value)
+        except ConfigError as err:
+            raise ConfigError(f"{source}: {err}") from None
+    cfg = dataclasses.replace(base or ExperimentConfig(), **changes)
+    try:
+        return validate(cfg)
+    except ConfigError as err:
+        raise ConfigError(f"{source}: {err}") from None
+
+
+def load_config(path: str | Path | None = None, overrides: Mapping[str, Any] | None = None
+                ) -> ExperimentConfig:
+    """Defaults, then the TOML file at `path` (if any), then `overrides` (flag values; None = unset).
+
+    A `session.toml` written by `to_toml` loads too: its `[config]` table is used.
+    """
+    cfg = ExperimentConfig()
+    if path is not None:
+        p = Path(path)
+        try:
+            data = tomllib.loads(p.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise ConfigError(f"config file {p} does not exist") from None
+        except tomllib.TOMLDecodeError as err:
+            raise ConfigError(f"config file {p} is not valid TOML: {err}") from None
+        if "config" in data and isinstance(data["config"], Mapping):
+            data = data["config"]
+        cfg = config_from_mapping(data, cfg, source=str(p))
+    if overrides:
+        given = {k: v for k, v in overrides.items() if v is not None}
+        if given:
+            cfg = config_from_mapping(given, cfg, source="command line")
+    return cfg
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int | float):
+        return repr(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {v!r} as TOML")
+
+
+def to_toml(tables: Mapping[str, Mapping[str, Any]]) -> str:
+    """Write simple nested tables (values: bool, number, str, lists of those, one level of sub-tables)."""
+    lines: list[str] = []
+    for name, table in tables.items():
+        plain = {k: v for k, v in table.items() if not isinstance(v, Mapping)}
+        subs = {k: v for k, v in table.items() if isinstance(v, Mapping)}
+        lines.append(f"[{name}]")
+        lines += [f"{k} = {_toml_value(v)}" for k, v in plain.items()]
+        lines.append("")
+        for sub, st in subs.items():
+            lines.append(f"[{name}.{sub}]")
+            lines += [f'"{k}" = {_toml_value(v)}' for k, v in st.items()]
+            lines.append("")
+    return "\n".join(lines)
+
+
+def config_to_toml(cfg: ExperimentConfig) -> str:
+    """The `[config]` table of a session.toml (loadable by `load_config`)."""
+    return to_toml({"config": cfg.to_dict()})
