@@ -57,7 +57,7 @@ class ExperimentConfig:
     @property
     def cells_per_axis(self) -> int:
         """Cells along each axis of the workspace cube."""
-        return int(round(self.side_cm / self.cell_cm))
+        return round(self.side_cm / self.cell_cm)
 
     def finger_name(self, station: int) -> str:
         """The configured name of a station, or `station<N>` when unnamed."""
