@@ -52,7 +52,11 @@ class ExperimentConfig:
     reference_station: int | None = None
     contact: str | None = None  # None | "stylus" | "sync"
     cloud_sigma_cm: float = 0.3
-    camera_from_tracker: tuple[float, ...] | None = None  # 16 numbers, row-major 4x4; None = identity
+    # Rigid pose of the depth camera, 16 numbers row-major 4x4, cm. `tracker_from_camera` maps camera
+    # points into the tracker frame (what a cloud needs); `camera_from_tracker` is its inverse, kept
+    # for files that give that one. At most one may be set; neither = the cloud is in tracker cm.
+    camera_from_tracker: tuple[float, ...] | None = None
+    tracker_from_camera: tuple[float, ...] | None = None
 
     @property
     def cells_per_axis(self) -> int:
@@ -122,7 +126,7 @@ def _coerce(name: str, value: Any) -> Any:
         return _num(name, value)
     if name in ("origin_cm", "hemisphere"):
         return _vec(name, value, 3)
-    if name == "camera_from_tracker":
+    if name in ("camera_from_tracker", "tracker_from_camera"):
         return None if value is None else _vec(name, value, 16)
     if name in ("baud",):
         if isinstance(value, bool) or not isinstance(value, int):
@@ -198,6 +202,8 @@ def validate(cfg: ExperimentConfig) -> ExperimentConfig:
     need(cfg.contact in (None, "stylus", "sync"),
          f"config contact is {cfg.contact!r}, expected stylus or sync")
     need(cfg.cloud_sigma_cm > 0, f"config cloud_sigma_cm is {cfg.cloud_sigma_cm}, expected > 0")
+    need(cfg.camera_from_tracker is None or cfg.tracker_from_camera is None,
+         "config sets both camera_from_tracker and tracker_from_camera, expected at most one")
     return cfg
 
 

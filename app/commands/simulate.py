@@ -1,0 +1,88 @@
+"""`graspmap simulate`: serve a virtual Liberty on a TCP port until Ctrl-C.
+
+Any program (the driver, a terminal, another machine) then opens `socket://HOST:PORT` as if a real
+unit were on a serial line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import threading
+from types import FrameType
+
+from app.config import ConfigError
+from devices.virtual.device import Faults
+from devices.virtual.objects import OBJECTS
+from devices.virtual.server import VirtualLibertyServer
+
+log = logging.getLogger(__name__)
+
+
+def _host_port(text: str) -> tuple[str, int]:
+    host, sep, port = text.rpartition(":")
+    if not sep or not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise ConfigError(f"--listen {text!r}, expected HOST:PORT such as 127.0.0.1:7000")
+    return host or "127.0.0.1", int(port)
+
+
+def _stations(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(s) for s in text.split(",") if s.strip())
+    except ValueError:
+        raise ConfigError(f"--stations {text!r}, expected station numbers such as 1,2,3") from None
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Register `simulate`."""
+    p = subparsers.add_parser(
+        "simulate", help="serve a virtual Liberty on a TCP port",
+        description="Serve a virtual Polhemus Liberty (fresh from power-up) on a TCP port; open "
+                    "it with socket://HOST:PORT. Stops on Ctrl-C.")
+    p.add_argument("--listen", default="127.0.0.1:7000", metavar="HOST:PORT",
+                   help="address to listen on (default 127.0.0.1:7000; port 0 = any free port)")
+    p.add_argument("--object", default="bottle", choices=OBJECTS, help="object explored")
+    p.add_argument("--speed", type=float, default=1.0, help="simulated seconds per real second")
+    p.add_argument("--seed", type=int, default=0, help="seed of the hand's path and the noise")
+    p.add_argument("--stations", default="1,2,3", help="fingertip stations (thumb,index,middle)")
+    p.add_argument("--noise-cm", type=float, default=0.2, help="tracker position noise (cm)")
+    p.add_argument("--moving", action="store_true",
+                   help="turn and slide the object during the exploration")
+    p.add_argument("--reference-station", type=int, default=None,
+                   help="station fixed to the object (default 4 with --moving)")
+    p.add_argument("--contact", action="store_true",
+                   help="stylus flag (item 10) and sync (item 12) = 1 while the fingers touch")
+    p.add_argument("--faults", default="",
+                   help="comma list of garbage,truncate,gaps,drop,flags (NAME=VALUE to set a rate, "
+                        "or the drop time in simulated seconds)")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Serve until Ctrl-C; returns the exit status."""
+    host, port = _host_port(args.listen)
+    reference = args.reference_station
+    if reference is None and args.moving:
+        reference = 4
+    server = VirtualLibertyServer(
+        host, port, object_name=args.object, speed=args.speed, seed=args.seed,
+        stations=_stations(args.stations), noise_cm=args.noise_cm, moving=args.moving,
+        reference_station=reference, contact=args.contact, faults=Faults.parse(args.faults),
+    )
+    log.info("virtual Liberty: %r", server.device)
+    log.info("virtual Liberty listening; open %s (Ctrl-C stops)", server.url)
+    print(server.url, flush=True)
+
+    def on_term(signum: int, frame: FrameType | None) -> None:
+        raise KeyboardInterrupt  # SIGTERM stops the server like Ctrl-C
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, on_term)
+    try:
+        server.serve_forever()
+    except KeyboardInterrupt:
+        log.info("virtual Liberty: stopping")
+    finally:
+        server.close()
+    return 0

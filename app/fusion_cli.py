@@ -1,0 +1,108 @@
+"""Helpers behind `--fuse-cloud CLOUD` in `graspmap map`, `live` and `replay`: load a depth-camera cloud
+into the tracker frame and build the fused map (one local map per finger plus vision, issue 5).
+
+How a command uses them (the cloud is loaded once, at start):
+
+    fmap = build_fused_map(cfg, cloud_path=args.fuse_cloud)      # vision already inserted
+    ...
+    prepared = preprocessor.process(batch)                         # every interval
+    update_fingers(fmap, cfg, prepared.map_xyz_cm, prepared.map_station)
+    final = fmap.fused()                                           # the map to export / stream
+    for name in fmap.names: streamer.log_source_map(name, t, k, *source_cells(fmap, name))
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from app.config import ConfigError, ExperimentConfig
+from mapping.errors import MappingError
+from mapping.fusion import VISION, CloudModel, FusedMap
+from mapping.grid import GridSpec, UpdateStats
+from mapping.pointcloud import read_cloud
+from mapping.sensor_models import SensorModel, make_model
+from mapping.transforms import Pose
+
+
+def grid_spec(cfg: ExperimentConfig) -> GridSpec:
+    """The workspace grid of `cfg`."""
+    return GridSpec(origin_cm=cfg.origin_cm, side_cm=cfg.side_cm, cell_cm=cfg.cell_cm)
+
+
+def tracker_from_camera(cfg: ExperimentConfig) -> Pose:
+    """The camera's rigid pose from the config (`tracker_from_camera`, or the inverse of
+    `camera_from_tracker`); identity when neither is set. Raises ConfigError if it is not rigid."""
+    for name, invert in (("tracker_from_camera", False), ("camera_from_tracker", True)):
+        values = getattr(cfg, name)
+        if values is None:
+            continue
+        try:
+            pose = Pose.from_matrix(np.asarray(values, dtype=np.float64))
+        except MappingError as err:
+            raise ConfigError(f"config {name}: {err}") from None
+        return pose.inverse() if invert else pose
+    return Pose.identity()
+
+
+def load_vision_cloud(path: str | Path, cfg: ExperimentConfig) -> np.ndarray:
+    """A depth-camera cloud as (N, 3) tracker-frame cm.
+
+    path: PLY (ascii or binary_little_endian) or `.npy` (N, 3), in camera-frame cm (tracker-frame cm when
+    the config gives no camera transform). Non-finite points (a depth camera's holes) are dropped.
+    Raises MappingError naming the file for an unreadable or empty cloud.
+    """
+    xyz = np.asarray(read_cloud(path), dtype=np.float64)
+    if xyz.ndim != 2 or xyz.shape[1] != 3:
+        raise MappingError(f"cloud {path} has shape {xyz.shape}, expected (N, 3) points")
+    xyz = xyz[np.isfinite(xyz).all(axis=1)]
+    if xyz.shape[0] == 0:
+        raise MappingError(f"cloud {path} has no finite points, expected at least one")
+    return tracker_from_camera(cfg).apply(xyz).reshape(-1, 3)
+
+
+def source_models(cfg: ExperimentConfig, *, vision: bool = True) -> dict[str, SensorModel]:
+    """One source per finger (the config's sensor model and sigma) and, if `vision`, the camera
+    (`CloudModel` with `cloud_sigma_cm`)."""
+    sources: dict[str, SensorModel] = {
+        cfg.finger_name(st): make_model(cfg.sensor_model, cfg.sigma_cm, cfg.p_hit)
+        for st in sorted(cfg.fingers)
+    }
+    if vision:
+        sources[VISION] = CloudModel(cfg.cloud_sigma_cm, cfg.p_hit)
+    return sources
+
+
+def build_fused_map(cfg: ExperimentConfig, cloud_path: str | Path | None = None, *,
+                    cloud_tracker_cm: np.ndarray | None = None) -> FusedMap:
+    """A FusedMap with a local map per finger and one for vision, the cloud already inserted.
+
+    Give the cloud as a file (`cloud_path`, read by `load_vision_cloud`) or as (N, 3) tracker-frame cm
+    points (`cloud_tracker_cm`), or neither (the vision map stays at the prior).
+    """
+    if cloud_path is not None and cloud_tracker_cm is not None:
+        raise ConfigError("give the vision cloud as a path or as points, not both")
+    fmap = FusedMap(grid_spec(cfg), cfg.threshold, source_models(cfg))
+    if cloud_path is not None:
+        cloud_tracker_cm = load_vision_cloud(cloud_path, cfg)
+    if cloud_tracker_cm is not None:
+        fmap.update(VISION, np.asarray(cloud_tracker_cm, dtype=np.float64).reshape(-1, 3))
+    return fmap
+
+
+def update_fingers(fmap: FusedMap, cfg: ExperimentConfig, xyz_cm: np.ndarray,
+                   station: np.ndarray) -> UpdateStats:
+    """Insert mapped finger samples ((N, 3) tracker cm, (N,) station; e.g. a Prepared's map_xyz_cm and
+    map_station) into their fingers' local maps; returns the totals over fingers."""
+    names = {int(st): cfg.finger_name(st) for st in cfg.fingers}
+    per = fmap.update_by_station(xyz_cm, station, names)
+    return UpdateStats(sum(s.used for s in per.values()), sum(s.outside for s in per.values()),
+                       sum(s.nonfinite for s in per.values()))
+
+
+def source_cells(fmap: FusedMap, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """(occupied cell centres (M, 3) workspace cm, their probability (M,)) of one local map, the
+    arguments `RerunStreamer.log_source_map` takes after `name, t_s, update`."""
+    m = fmap.local(name)
+    return m.occupied_centres_ws_cm(), m.occupied_probability()

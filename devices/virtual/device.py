@@ -1,0 +1,743 @@
+"""The virtual Liberty: a device-side protocol engine that behaves like a unit fresh from power-up.
+
+Built from ../shared/liberty-protocol.md alone (its own command parser and record encoder, no host
+code), it answers bytes written to it and produces records lazily from a simulated clock.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import struct
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, fields
+from typing import ClassVar
+
+import numpy as np
+
+from devices.errors import ConfigurationError
+from devices.virtual.hand import (
+    Exploration,
+    ObjectMotion,
+    euler_deg_to_matrix,
+    exploration,
+    matrix_to_euler_deg,
+    matrix_to_quat_wxyz,
+)
+from devices.virtual.objects import KnownObject, get_object
+
+log = logging.getLogger(__name__)
+
+BANNER = b"LIBERTY Ready!\r\n"
+CM_PER_INCH = 2.54
+DEFAULT_ITEMS: tuple[int, ...] = (2, 4, 1)
+REBOOT_S = 10.0  # simulated seconds a soft reboot (^Y) keeps the unit busy
+MAX_OUTPUT_BYTES = 4 << 20  # the unit's output is dropped (frames lost) beyond this backlog
+ERROR_TEXT: dict[int, str] = {
+    1: "Invalid Command", 2: "Invalid Station", 3: "Invalid Parameter",
+    4: "Too Few Parameters", 5: "Too Many Parameters",
+}
+# control bytes and the letter their answers carry (lowercase in ASCII answers)
+_CONTROL = {0x02: "B", 0x05: "E", 0x0F: "O", 0x15: "U", 0x16: "V", 0x19: "Y"}
+_RUNTIME_FLAGS = b"adgu"  # source failure on X, on Z, on XYZ; outside the compensation map
+# bytes per output item 0-12 in a binary record, and typically in an ASCII one
+_BINARY_SIZE = (1, 2, 12, 12, 12, 12, 36, 16, 4, 4, 4, 4, 4)
+_ASCII_SIZE = (1, 2, 27, 33, 27, 33, 81, 36, 11, 11, 3, 3, 3)
+
+
+@dataclass(frozen=True)
+class Faults:
+    """Line and device faults to inject; rates are probabilities per record (per cycle for gaps).
+
+    garbage_rate: random bytes (1-8) before a record. truncate_rate: a record cut short.
+    gap_rate: a continuous cycle skipped (the frame count jumps). flag_rate: a runtime error flag
+    in the record's error byte. drop_after_s: the TCP server (and the virtual:// port) drops the
+    connection after this many simulated seconds of each connection.
+    """
+
+    garbage_rate: float = 0.0
+    truncate_rate: float = 0.0
+    gap_rate: float = 0.0
+    flag_rate: float = 0.0
+    drop_after_s: float | None = None
+
+    #: what each fault name switches on, for `parse`
+    DEFAULTS: ClassVar[dict[str, float]] = {
+        "garbage": 0.01, "truncate": 0.005, "gaps": 0.01, "flags": 0.01, "drop": 10.0}
+    _FIELD: ClassVar[dict[str, str]] = {
+        "garbage": "garbage_rate", "truncate": "truncate_rate", "gaps": "gap_rate",
+        "flags": "flag_rate", "drop": "drop_after_s"}
+
+    def __post_init__(self) -> None:
+        for f in ("garbage_rate", "truncate_rate", "gap_rate", "flag_rate"):
+            v = getattr(self, f)
+            if not 0.0 <= v <= 1.0:
+                raise ConfigurationError(f"fault {f} is {v!r}, expected a probability 0..1")
+        if self.drop_after_s is not None and not self.drop_after_s > 0:
+            raise ConfigurationError(f"fault drop_after_s is {self.drop_after_s!r}, expected > 0")
+
+    @classmethod
+    def parse(cls, text: str | None) -> Faults:
+        """Faults from "garbage,truncate=0.02,gaps,drop=5,flags" (a name alone takes its default)."""
+        kw: dict[str, float] = {}
+        for part in (text or "").replace("+", ",").split(","):
+            part = part.strip().lower()
+            if not part or part == "none":
+                continue
+            name, _, value = part.partition("=")
+            if name not in cls.DEFAULTS:
+                raise ConfigurationError(
+                    f"fault {name!r} is not known, expected some of {', '.join(cls.DEFAULTS)}")
+            try:
+                kw[cls._FIELD[name]] = float(value) if value else cls.DEFAULTS[name]
+            except ValueError:
+                raise ConfigurationError(f"fault {part!r}: {value!r} is not a number") from None
+        return cls(**kw)
+
+    def describe(self) -> str:
+        """The active faults as `parse` reads them ("none" when there are none)."""
+        back = {v: k for k, v in self._FIELD.items()}
+        parts = [f"{back[f.name]}={getattr(self, f.name):g}" for f in fields(self)
+                 if getattr(self, f.name)]
+        return ",".join(parts) or "none"
+
+
+@dataclass
+class DeviceStats:
+    """What the virtual unit did, for tests and logs."""
+
+    records: int = 0
+    cycles: int = 0
+    gap_cycles: int = 0
+    overflow_cycles: int = 0
+    garbage_bytes: int = 0
+    truncated: int = 0
+    flagged: int = 0
+    commands: int = 0
+    errors: int = 0
+
+
+class VirtualLiberty:
+    """A simulated Liberty on the device side of the wire.
+
+    `write(data)` feeds bytes the host sends; `read(max_bytes, timeout_s)` returns bytes the unit
+    sends. Simulated time is `(clock() - t_power_on) * speed` seconds; continuous-mode cycles are
+    produced lazily from it. Fingertips (`stations`, thumb/index/middle by default) explore
+    `object_name`; `reference_station` reports a sensor fixed to the object; `moving` turns and
+    slides the object; `contact` raises the stylus flag (item 10) and sync input (item 12) while
+    the fingers touch. Thread-safe: one lock guards the state.
+    """
+
+    def __init__(
+        self,
+        object_name: str = "bottle",
+        *,
+        speed: float = 1.0,
+        seed: int = 0,
+        stations: Sequence[int] = (1, 2, 3),
+        noise_cm: float = 0.2,
+        orientation_noise_deg: float = 0.15,
+        moving: bool = False,
+        reference_station: int | None = None,
+        contact: bool = False,
+        faults: Faults | None = None,
+        banner: bool = True,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        if not (isinstance(speed, int | float) and math.isfinite(speed) and speed > 0):
+            raise ConfigurationError(f"speed {speed!r}, expected a finite number > 0")
+        if not noise_cm >= 0 or not orientation_noise_deg >= 0:
+            raise ConfigurationError(
+                f"noise_cm {noise_cm!r} / orientation_noise_deg {orientation_noise_deg!r}, expected >= 0")
+        self.object: KnownObject = get_object(object_name)
+        self.exploration: Exploration = exploration(self.object, seed=seed, stations=stations)
+        fingers = self.exploration.stations
+        if reference_station is not None:
+            if not 1 <= int(reference_station) <= 16 or int(reference_station) in fingers:
+                raise ConfigurationError(
+                    f"reference_station {reference_station!r}, expected 1-16 and not a finger "
+                    f"station {fingers}")
+            reference_station = int(reference_station)
+        self.speed = float(speed)
+        self.seed = int(seed)
+        self.noise_cm = float(noise_cm)
+        self.orientation_noise_deg = float(orientation_noise_deg)
+        self.reference_station = reference_station
+        self.contact = bool(contact)
+        self.faults = faults or Faults()
+        self.motion: ObjectMotion | None = (
+            ObjectMotion.random(self.object, seed, self.exploration.reach_s) if moving else None)
+        self.detected: tuple[int, ...] = tuple(sorted(
+            fingers + (() if reference_station is None else (reference_station,))))
+        # the reference sensor: 1.5 cm off the object's -X side, 0.5 cm above the table, mounted
+        # at a fixed non-trivial orientation
+        self.reference_object_cm = self.object.base_centre_cm + np.array(
+            [-(self.object.max_diameter_cm / 2.0 + 1.5), 0.0, -0.5])
+        self.reference_mount = euler_deg_to_matrix([30.0, -10.0, 5.0])
+        self.stats = DeviceStats()
+        self._clock = clock
+        self._wall0 = clock()
+        self._rng = np.random.default_rng([self.seed, 11])
+        self._cond = threading.Condition()
+        self._out = bytearray()
+        self._line = bytearray()
+        self._busy_until: float | None = None
+        self._banner = banner
+        self._power_up(0.0)
+
+    # ------------------------------------------------------------------ clock and state
+    def sim_time_s(self) -> float:
+        """Simulated seconds since power-on."""
+        return (self._clock() - self._wall0) * self.speed
+
+    def session_time_s(self) -> float:
+        """Simulated seconds since the last `Q0` (or power-up): the trajectory clock."""
+        return self.sim_time_s() - self._q0
+
+    def _power_up(self, now: float) -> None:
+        self.binary = False
+        self.metric = False
+        self.items: dict[int, tuple[int, ...]] = {st: DEFAULT_ITEMS for st in range(1, 17)}
+        self.hemisphere: dict[int, tuple[float, float, float]] = {
+            st: (1.0, 0.0, 0.0) for st in range(1, 17)}
+        self.rate_hz = 240
+        self.continuous = False
+        self.echo = False
+        self.active: set[int] = set(self.detected)
+        self._q0 = now
+        self._frame_base = 0
+        self._frame_t0 = now
+        self._next_frame = 0
+        self._line.clear()
+        if self._banner:
+            self._out += BANNER
+
+    def _frame_at(self, now: float) -> int:
+        return self._frame_base + math.floor((now - self._frame_t0) * self.rate_hz + 1e-9)
+
+    def _frame_time(self, frame: np.ndarray | int) -> np.ndarray:
+        return self._frame_t0 + (np.asarray(frame, dtype=np.float64) - self._frame_base) / self.rate_hz
+
+    def pose_at(self, t_s: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+        """world_from_object (R (..., 3, 3), t (..., 3) cm) at session times `t_s`."""
+        if self.motion is not None:
+            return self.motion.pose_at(t_s)
+        t = np.asarray(t_s, dtype=np.float64)
+        return np.broadcast_to(np.eye(3), (*t.shape, 3, 3)).copy(), np.zeros((*t.shape, 3))
+
+    def truth_at(self, t_s: np.ndarray) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+        """Noise-free world positions (F, 3) cm and orientations (F, 3, 3) of every detected station
+        at session times `t_s` (F,)."""
+        t = np.atleast_1d(np.asarray(t_s, dtype=np.float64))
+        r_pose, t_pose = self.pose_at(t)
+        ex = self.exploration
+        pos = np.einsum("fij,fsj->fsi", r_pose, ex.positions_object_cm(t)) + t_pose[:, None]
+        rot = np.einsum("fij,fsjk->fsik", r_pose, ex.orientations_object(t))
+        out = {st: (pos[:, i], rot[:, i]) for i, st in enumerate(ex.stations)}
+        if self.reference_station is not None:
+            out[self.reference_station] = (
+                np.einsum("fij,j->fi", r_pose, self.reference_object_cm) + t_pose,
+                np.einsum("fij,jk->fik", r_pose, self.reference_mount))
+        return out
+
+    # ------------------------------------------------------------------ host side of the wire
+    def write(self, data: bytes) -> int:
+        """Bytes from the host (commands). Returns len(data)."""
+        with self._cond:
+            now = self.sim_time_s()
+            self._service(now)
+            for b in bytes(data):
+                if self._busy_until is not None:
+                    continue  # rebooting: the unit hears nothing
+                if not self._line and b in (0x50, 0x70):  # P / p: no CR, acts at once
+                    self._command_p(now)
+                elif b == 0x0D:
+                    self._execute(bytes(self._line), now)
+                    self._line.clear()
+                elif b == 0x0A:
+                    continue  # a stray LF: ignored
+                else:
+                    self._line.append(b)
+                    if len(self._line) > 256:
+                        self._error(1, 0, self._line[:1], now)
+                        self._line.clear()
+            self._cond.notify_all()
+        return len(data)
+
+    def read(self, max_bytes: int = 65536, timeout_s: float | None = 0.0) -> bytes:
+        """Up to `max_bytes` the unit has sent, waiting up to `timeout_s` (None: until some arrive)."""
+        deadline = None if timeout_s is None else time.monotonic() + max(0.0, timeout_s)
+        with self._cond:
+            while True:
+                now = self.sim_time_s()
+                self._service(now)
+                if self._out:
+                    chunk = bytes(self._out[:max_bytes])
+                    del self._out[:max_bytes]
+                    return chunk
+                wait = 0.05 if deadline is None else deadline - time.monotonic()
+                if wait <= 0:
+                    return b""
+                if self.continuous:
+                    due = float(self._frame_time(self._next_frame)) - now
+                    wait = min(wait, max(due / self.speed, 0.0005))
+                if self._busy_until is not None:
+                    wait = min(wait, max((self._busy_until - now) / self.speed, 0.0005))
+                self._cond.wait(wait)
+
+    def pending(self) -> int:
+        """Bytes ready to be read now."""
+        with self._cond:
+            self._service(self.sim_time_s())
+            return len(self._out)
+
+    def discard_output(self) -> None:
+        """Drop bytes not yet read (the host flushed its input buffer)."""
+        with self._cond:
+            self._service(self.sim_time_s())
+            self._out.clear()
+
+    # ------------------------------------------------------------------ output generation
+    def _service(self, now: float) -> None:
+        """Finish a reboot that is due and produce the continuous cycles due by `now`."""
+        if self._busy_until is not None:
+            if now < self._busy_until:
+                return
+            self._busy_until = None
+            self._power_up(now)
+        if not self.continuous:
+            return
+        last = self._frame_at(now)
+        if last < self._next_frame:
+            return
+        frames = np.arange(self._next_frame, last + 1)
+        self._next_frame = last + 1
+        room = (MAX_OUTPUT_BYTES - len(self._out)) // max(1, self._cycle_size_guess())
+        if len(frames) > room:
+            # the host has not read for a long time: the unit's output backlog overflows
+            lost = len(frames) - max(room, 0)
+            self.stats.overflow_cycles += lost
+            frames = frames[lost:]
+        if len(frames) == 0:
+            return
+        if self.faults.gap_rate > 0:
+            keep = self._rng.random(len(frames)) >= self.faults.gap_rate
+            self.stats.gap_cycles += int((~keep).sum())
+            frames = frames[keep]
+        self._emit_cycles(frames, self._frame_time(frames), ord("C"))
+
+    def _cycle_size_guess(self) -> int:
+        """Bytes of one cycle in the current format (ASCII numbers counted at their usual width)."""
+        per_item = _BINARY_SIZE if self.binary else _ASCII_SIZE
+        return sum(8 + sum(per_item[i] for i in self.items[st])
+                   for st in self.active if st in self.detected) or 1
+
+    def _command_p(self, now: float) -> None:
+        self.stats.commands += 1
+        if self.echo:
+            self._out += b"P\r\n"
+        self.continuous = False
+        frame = max(self._frame_at(now), 0)
+        self._emit_cycles(np.array([frame]), np.array([now]), ord("P"))
+
+    def _emit_cycles(self, frames: np.ndarray, t_sim: np.ndarray, command: int) -> None:
+        """Append one record per active station for each cycle (frames (F,), sim times (F,))."""
+        stations = [st for st in sorted(self.active) if st in self.detected]
+        if not stations:
+            return
+        t_sess = t_sim - self._q0
+        truth = self.truth_at(t_sess)
+        f_n = len(frames)
+        contact = np.asarray(self.exploration.in_contact(t_sess)) & self.contact
+        scale = 1.0 if self.metric else 1.0 / CM_PER_INCH
+        # everything numeric is computed per station for all cycles at once, then turned into
+        # plain floats: the per-record loop only packs bytes
+        data: dict[int, tuple[list, list, list, list]] = {}
+        for st in stations:
+            pos, rot = truth[st]
+            pos = pos + self._rng.normal(0.0, self.noise_cm, size=pos.shape)
+            if self.orientation_noise_deg > 0:
+                rot = _small_rotations(self._rng, f_n, self.orientation_noise_deg) @ rot
+            data[st] = ((pos * scale).tolist(), matrix_to_euler_deg(rot).tolist(),
+                        matrix_to_quat_wxyz(rot).tolist(),
+                        np.swapaxes(rot, -1, -2).reshape(f_n, 9).tolist())
+        ts_all = (np.floor(t_sess * 1000.0 + 1e-6).astype(np.int64) & 0xFFFFFFFF).tolist()
+        frames_all = (frames.astype(np.int64) & 0xFFFFFFFF).tolist()
+        contact_all = contact.tolist()
+        fingers = set(self.exploration.stations)
+        for i in range(f_n):
+            touching = bool(contact_all[i])
+            for st in stations:
+                pos, eul, quat, dircos = data[st]
+                values = _ItemValues(
+                    position=pos[i], euler=eul[i], quat=quat[i], dircos=dircos[i],
+                    timestamp_ms=ts_all[i], frame=frames_all[i],
+                    stylus=int(touching and st in fingers), distortion=0, sync=int(touching),
+                )
+                self._emit_record(st, command, values)
+            self.stats.cycles += 1
+
+    def _emit_record(self, station: int, command: int, v: _ItemValues) -> None:
+        f = self.faults
+        error = 0
+        if f.flag_rate > 0 and self._rng.random() < f.flag_rate:
+            error = int(self._rng.choice(np.frombuffer(_RUNTIME_FLAGS, dtype=np.uint8)))
+            self.stats.flagged += 1
+        rec = encode_record(station, command, error, self.items[station], v, self.binary)
+        if f.garbage_rate > 0 and self._rng.random() < f.garbage_rate:
+            junk = self._rng.integers(0, 256, size=int(self._rng.integers(1, 9)), dtype=np.uint8)
+            self._out += junk.tobytes()
+            self.stats.garbage_bytes += len(junk)
+        if f.truncate_rate > 0 and len(rec) > 1 and self._rng.random() < f.truncate_rate:
+            rec = rec[: int(self._rng.integers(1, len(rec)))]
+            self.stats.truncated += 1
+        self._out += rec
+        self.stats.records += 1
+
+    # ------------------------------------------------------------------ commands
+    def _execute(self, line: bytes, now: float) -> None:
+        """Run one CR-terminated command line (without its CR)."""
+        self.stats.commands += 1
+        if self.echo:
+            self._out += line + b"\r\n"
+        if not line:
+            self._error(1, 0, b"\r", now)
+            return
+        first = line[0]
+        ctrl = first in _CONTROL
+        letter = _CONTROL[first] if ctrl else chr(first).upper()
+        try:
+            rest = line[1:].decode("ascii").strip()
+        except UnicodeDecodeError:
+            self._error(1, 0, line[:1], now)
+            return
+        args = [a.strip() for a in rest.split(",")] if rest else []
+        handler = self._CTRL_HANDLERS.get(letter) if ctrl else self._HANDLERS.get(letter)
+        if handler is None:
+            self._error(1, 0, line[:1], now)
+            return
+        code = handler(self, args, now)
+        if code:
+            self._error(code, 0, line[:1], now)
+
+    def _reply(self, letter: str, ctrl: bool, station: int, text: str, body: bytes) -> None:
+        """A query answer: ASCII `SScE ` header + text + CR LF, or a binary header + body."""
+        if self.binary:
+            cmd = next(k for k, v in _CONTROL.items() if v == letter) if ctrl else ord(letter)
+            self._out += _binary_header(station, cmd, 0, len(body)) + body
+        else:
+            c = letter.lower() if ctrl else letter.upper()
+            self._out += f"{station:02d}{c}  {text}\r\n".encode("ascii")
+
+    def _error(self, code: int, station: int, command: bytes, now: float) -> None:
+        self.stats.errors += 1
+        text = ERROR_TEXT.get(code, "Error").encode("ascii")
+        if self.binary:
+            cmd = command[0] if command else 0x0D
+            self._out += _binary_header(station, cmd, code, len(text)) + text
+        else:
+            self._out += text + b"\r\n"
+
+    @staticmethod
+    def _int_arg(args: list[str], allowed: Sequence[int]) -> int | None:
+        try:
+            v = int(args[0])
+        except ValueError:
+            return None
+        return v if v in allowed else None
+
+    def _h_f(self, args: list[str], now: float) -> int:
+        if not args:
+            v = int(self.binary)
+            self._reply("F", False, 0, str(v), struct.pack("<i", v))
+            return 0
+        if len(args) > 1:
+            return 5
+        v = self._int_arg(args, (0, 1))
+        if v is None:
+            return 3
+        self.binary = bool(v)
+        return 0
+
+    def _h_u(self, args: list[str], now: float) -> int:
+        if not args:
+            v = int(self.metric)
+            self._reply("U", False, 0, str(v), struct.pack("<i", v))
+            return 0
+        if len(args) > 1:
+            return 5
+        v = self._int_arg(args, (0, 1))
+        if v is None:
+            return 3
+        self.metric = bool(v)
+        return 0
+
+    def _h_r(self, args: list[str], now: float) -> int:
+        code = 4 if self.rate_hz == 240 else 3
+        if not args:
+            self._reply("R", False, 0, str(code), struct.pack("<i", code))
+            return 0
+        if len(args) > 1:
+            return 5
+        v = self._int_arg(args, (3, 4))
+        if v is None:
+            return 3
+        # keep the frame counter continuous across the change of rate
+        self._frame_base = self._frame_at(now)
+        self._frame_t0 = float(self._frame_time(self._frame_base))
+        self.rate_hz = 240 if v == 4 else 120
+        if self.continuous:
+            self._next_frame = self._frame_base + 1
+        return 0
+
+    def _stations(self, token: str) -> list[int] | None:
+        if token == "*":
+            return list(range(1, 17))
+        try:
+            st = int(token)
+        except ValueError:
+            return None
+        return [st] if 1 <= st <= 16 else None
+
+    def _h_o(self, args: list[str], now: float) -> int:
+        if not args:
+            return 4
+        sts = self._stations(args[0])
+        if sts is None:
+            return 2
+        if len(args) == 1:
+            for st in sts if args[0] != "*" else sorted(self.active):
+                items = self.items[st]
+                self._reply("O", False, st, ",".join(str(i) for i in items),
+                            struct.pack(f"<{len(items)}i", *items))
+            return 0
+        try:
+            items = tuple(int(a) for a in args[1:])
+        except ValueError:
+            return 3
+        if any(not 0 <= i <= 12 for i in items) or len(items) > 32:
+            return 3
+        for st in sts:
+            self.items[st] = items
+        return 0
+
+    def _h_h(self, args: list[str], now: float) -> int:
+        if not args:
+            return 4
+        sts = self._stations(args[0])
+        if sts is None:
+            return 2
+        if len(args) == 1:
+            for st in sts if args[0] != "*" else sorted(self.active):
+                h = self.hemisphere[st]
+                self._reply("H", False, st, ",".join(f"{v:.3f}" for v in h),
+                            struct.pack("<3f", *h))
+            return 0
+        if len(args) < 4:
+            return 4
+        if len(args) > 4:
+            return 5
+        try:
+            h = tuple(float(a) for a in args[1:4])
+        except ValueError:
+            return 3
+        if not all(math.isfinite(v) for v in h):
+            return 3
+        for st in sts:
+            self.hemisphere[st] = h  # type: ignore[assignment]
+        return 0
+
+    def _h_c(self, args: list[str], now: float) -> int:
+        if args:
+            return 5
+        if not self.continuous:
+            self.continuous = True
+            self._next_frame = max(self._frame_at(now), 0) + 1
+        return 0
+
+    def _h_q(self, args: list[str], now: float) -> int:
+        if len(args) > 1:
+            return 5
+        if args and args[0] not in ("0", ""):
+            return 3
+        # frame count, timestamp and the hand's trajectory all restart here
+        self._q0 = now
+        self._frame_base = 0
+        self._frame_t0 = now
+        self._next_frame = 0
+        return 0
+
+    def _h_b(self, args: list[str], now: float) -> int:
+        if not args:
+            return 4
+        if self._stations(args[0]) is None:
+            return 2
+        try:
+            [float(a) for a in args[1:]]
+        except ValueError:
+            return 3
+        return 0  # boresight accepted; positions are not affected
+
+    def _h_ctrl_u(self, args: list[str], now: float) -> int:
+        if not args or (len(args) == 1 and args[0] == "0"):
+            detected = sum(1 << (st - 1) for st in self.detected)
+            active = sum(1 << (st - 1) for st in self.active if st in self.detected)
+            mask = (detected << 16) | active
+            self._reply("U", True, 0, str(mask), struct.pack("<I", mask))
+            return 0
+        if len(args) == 1:
+            return 4
+        if len(args) > 2:
+            return 5
+        sts = self._stations(args[0])
+        if sts is None:
+            return 2
+        v = self._int_arg(args[1:], (0, 1))
+        if v is None:
+            return 3
+        for st in sts:
+            if v:
+                self.active.add(st)
+            else:
+                self.active.discard(st)
+        return 0
+
+    def _h_ctrl_v(self, args: list[str], now: float) -> int:
+        text = self.whoami()
+        self._reply("V", True, 0, text.rstrip("\r\n"), text.encode("ascii"))
+        return 0
+
+    def _h_ctrl_e(self, args: list[str], now: float) -> int:
+        if not args:
+            self._reply("E", True, 0, str(int(self.echo)), struct.pack("<i", int(self.echo)))
+            return 0
+        v = self._int_arg(args, (0, 1))
+        if v is None:
+            return 3
+        self.echo = bool(v)
+        return 0
+
+    def _h_ctrl_y(self, args: list[str], now: float) -> int:
+        self.continuous = False
+        self._busy_until = now + REBOOT_S
+        self._out.clear()
+        return 0
+
+    def _h_ctrl_accept(self, args: list[str], now: float) -> int:
+        return 0  # ^B (boresight off) and ^O (baud): accepted, nothing to simulate
+
+    _HANDLERS: ClassVar[dict[str, Callable[[VirtualLiberty, list[str], float], int]]] = {
+        "F": _h_f, "U": _h_u, "R": _h_r, "O": _h_o, "H": _h_h, "C": _h_c, "Q": _h_q, "B": _h_b,
+    }
+    _CTRL_HANDLERS: ClassVar[dict[str, Callable[[VirtualLiberty, list[str], float], int]]] = {
+        "U": _h_ctrl_u, "V": _h_ctrl_v, "E": _h_ctrl_e, "Y": _h_ctrl_y,
+        "B": _h_ctrl_accept, "O": _h_ctrl_accept,
+    }
+
+    def whoami(self) -> str:
+        """The WhoAmI (^V) text: several CR LF lines starting `Polhemus LIBERTY`."""
+        return (
+            f"Polhemus LIBERTY 16-station system, {len(self.detected)} sensors detected\r\n"
+            f"Stations: {' '.join(str(s) for s in self.detected)}\r\n"
+            "Boot loader firmware version 1.0.2\r\n"
+            "Main firmware version 3.0.7 (graspmap virtual Liberty)\r\n"
+            "DSP firmware version 2.5.1\r\n"
+        )
+
+    def __repr__(self) -> str:
+        return (f"<VirtualLiberty {self.object.name} speed={self.speed:g} seed={self.seed} "
+                f"stations={self.detected} faults={self.faults.describe()}>")
+
+
+# ---------------------------------------------------------------------- record encoding
+@dataclass(frozen=True)
+class _ItemValues:
+    """One station's values for one record: position in output units, Euler degrees, quaternion
+    w, x, y, z, direction cosines (the sensor's x, y, z axes in tracker coordinates, 3 each)."""
+
+    position: Sequence[float]
+    euler: Sequence[float]
+    quat: Sequence[float]
+    dircos: Sequence[float]
+    timestamp_ms: int
+    frame: int
+    stylus: int
+    distortion: int
+    sync: int
+
+
+def _binary_header(station: int, command: int, error: int, size: int) -> bytes:
+    return b"LY" + bytes([station & 0xFF, command & 0xFF, error & 0xFF, 0]) + struct.pack("<h", size)
+
+
+def encode_record(station: int, command: int, error: int, items: Sequence[int], v: _ItemValues,
+                  binary: bool) -> bytes:
+    """One station's record in the binary (section 3) or ASCII (section 4) layout."""
+    quat, dircos = v.quat, v.dircos
+    if binary:
+        body = bytearray()
+        for it in items:
+            if it == 0:
+                body += b" "
+            elif it == 1:
+                body += b"\r\n"
+            elif it in (2, 3):
+                body += struct.pack("<3f", *v.position)
+            elif it in (4, 5):
+                body += struct.pack("<3f", *v.euler)
+            elif it == 6:
+                body += struct.pack("<9f", *dircos)
+            elif it == 7:
+                body += struct.pack("<4f", *quat)
+            elif it == 8:
+                body += struct.pack("<I", v.timestamp_ms)
+            elif it == 9:
+                body += struct.pack("<I", v.frame)
+            elif it == 10:
+                body += struct.pack("<i", v.stylus)
+            elif it == 11:
+                body += struct.pack("<i", v.distortion)
+            elif it == 12:
+                body += struct.pack("<i", v.sync)
+        return _binary_header(station, command, error, len(body)) + bytes(body)
+    parts = [f"{station:02d}{' ' if error == 0 else chr(error)} "]
+    for it in items:
+        if it == 0:
+            parts.append(" ")
+        elif it == 1:
+            parts.append("\r\n")
+        elif it == 2:
+            parts.append("".join(f"{x:8.3f} " for x in v.position))
+        elif it == 3:
+            parts.append("".join(f"{x:10.4f} " for x in v.position))
+        elif it == 4:
+            parts.append("".join(f"{x:8.3f} " for x in v.euler))
+        elif it == 5:
+            parts.append("".join(f"{x:10.4f} " for x in v.euler))
+        elif it == 6:
+            parts.append("".join(f"{x:8.5f} " for x in dircos))
+        elif it == 7:
+            parts.append("".join(f"{x:8.5f} " for x in quat))
+        elif it in (8, 9):
+            parts.append(f"{v.timestamp_ms if it == 8 else v.frame:10d} ")
+        else:
+            parts.append(f"{(v.stylus, v.distortion, v.sync)[it - 10]:2d} ")
+    return "".join(parts).encode("ascii")
+
+
+def _small_rotations(rng: np.random.Generator, n: int, sigma_deg: float) -> np.ndarray:
+    """(n, 3, 3) random rotations: rotation vectors with N(0, sigma_deg) components."""
+    v = rng.normal(0.0, math.radians(sigma_deg), size=(n, 3))
+    ang = np.linalg.norm(v, axis=1)
+    k = v / np.where(ang > 0, ang, 1.0)[:, None]
+    kx = np.zeros((n, 3, 3))
+    kx[:, 0, 1], kx[:, 0, 2] = -k[:, 2], k[:, 1]
+    kx[:, 1, 0], kx[:, 1, 2] = k[:, 2], -k[:, 0]
+    kx[:, 2, 0], kx[:, 2, 1] = -k[:, 1], k[:, 0]
+    s, c = np.sin(ang)[:, None, None], np.cos(ang)[:, None, None]
+    return np.eye(3) + s * kx + (1.0 - c) * (kx @ kx)
+
+
+__all__ = ["BANNER", "DeviceStats", "Faults", "VirtualLiberty", "encode_record"]
