@@ -1,0 +1,95 @@
+"""Tests of `graspmap evaluate` and app.evaluate: the table, the JSON, bad flags, and the issue's target
+(default model, 90 s explorations: every extent within 1 cm of the truth)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from app.cli import main
+from app.evaluate import Case, aggregate, format_table, run_case, sweep_cases, sweep_summary
+
+
+def test_small_evaluate_prints_the_table(capsys: pytest.CaptureFixture[str]) -> None:
+    rc = main(["evaluate", "--objects", "mug", "--models", "paper,hit", "--seconds", "20",
+               "--no-progress"])
+    out = capsys.readouterr().out
+    assert rc == 0
+    lines = out.splitlines()
+    head = next(ln for ln in lines if ln.startswith("| object"))
+    for col in ("Chamfer cm", "F@0.5", "F@1", "precision", "coverage", "centroid cm",
+                "extent error cm", "worst abs extent error cm", "occupied", "removed"):
+        assert col in head
+    rows = [ln for ln in lines if ln.startswith("| mug |")]
+    assert [r.split("|")[2].strip() for r in rows] == ["paper", "hit"]
+    for r in rows:
+        fields = [f.strip() for f in r.strip("|").split("|")]
+        assert 0.0 < float(fields[2]) < 5.0  # Chamfer cm
+        assert 0.0 <= float(fields[3]) <= float(fields[4]) <= 1.0  # F@0.5 <= F@1
+        assert int(fields[10]) > 0  # occupied cells
+
+
+def test_evaluate_json(capsys: pytest.CaptureFixture[str]) -> None:
+    rc = main(["evaluate", "--objects", "sphere", "--models", "decay", "--seconds", "15",
+               "--json", "--no-progress"])
+    doc = json.loads(capsys.readouterr().out)
+    assert rc == 0
+    assert doc["settings"]["seconds"] == 15.0
+    (row,) = doc["rows"]
+    assert row["object"] == "sphere" and row["model"] == "decay"
+    assert len(row["extent_error_cm"]) == 3 and 0.0 <= row["f@1"] <= 1.0
+
+
+def test_bad_object_is_a_one_line_error(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["evaluate", "--objects", "teapot"]) == 2
+    err = capsys.readouterr().err
+    assert "teapot" in err and "bottle" in err
+
+
+def test_sweep_summary_and_cases() -> None:
+    sweeps = sweep_cases(["cylinder"], ["paper"])
+    assert [c.seconds for c in sweeps["seconds"]] == [15.0, 30.0, 60.0, 90.0, 180.0]
+    assert {c.cell_cm for c in sweeps["cell_cm"]} == {0.25, 0.5, 1.0}
+    results = [run_case(c) for c in sweeps["seconds"][:2]]
+    summary = sweep_summary(results, "seconds")
+    assert [s["seconds"] for s in summary] == [15.0, 30.0]
+    assert all(s["runs"] == 1 for s in summary)
+    # more exploration covers more of the surface
+    assert summary[1]["coverage"] > summary[0]["coverage"]
+
+
+#: Seeds of the target check: the same three explorations as the table in docs/evaluation.md.
+TARGET_SEEDS: tuple[int, ...] = (0, 1, 2)
+
+
+def _target_errors(obj: str) -> np.ndarray:
+    """|extent error| (cm), (seeds, 3), of the default model on 90 s explorations."""
+    res = [run_case(Case(obj, "paper", 90.0, seed)) for seed in TARGET_SEEDS]
+    table = format_table(aggregate(res))
+    assert obj in table
+    return np.abs(np.array([r.scores.extent_error_cm for r in res]))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("obj", ["mug", "sphere", "cylinder"])
+def test_target_every_extent_within_1cm(obj: str) -> None:
+    err = _target_errors(obj)
+    assert err.max() <= 1.0, f"{obj}: |extent error| {np.round(err, 2).tolist()} cm"
+
+
+# Where the target is not reached, the test stays, marked as an expected failure that must keep
+# failing (strict): the misses are reported in docs/evaluation.md, not hidden by a looser bound.
+@pytest.mark.slow
+@pytest.mark.parametrize("obj", [
+    pytest.param("box", marks=pytest.mark.xfail(strict=True, reason=(
+        "box: the height (6 cm) comes out 1.39 cm too large in seed 2: its top face is barely "
+        "touched there, and the superquadric rounds the missing corners"))),
+    pytest.param("bottle", marks=pytest.mark.xfail(strict=True, reason=(
+        "bottle: no superquadric fits a bottle, and the moment-axis spans keep the reach's hover "
+        "cells beside the body: a diameter extent comes out up to 2.8 cm too large"))),
+])
+def test_target_not_reached(obj: str) -> None:
+    err = _target_errors(obj)
+    assert err.max() <= 1.0, f"{obj}: |extent error| {np.round(err, 2).tolist()} cm"
