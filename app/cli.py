@@ -20,8 +20,8 @@ COMMANDS: tuple[str, ...] = (
 )
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The top-level parser with every available subcommand registered."""
+def build_parser(only: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    """The top-level parser with every available subcommand (or just those in `only`) registered."""
     parser = argparse.ArgumentParser(
         prog="graspmap",
         description="Probabilistic volumetric maps of objects explored by hand (Polhemus Liberty).",
@@ -29,6 +29,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--debug", action="store_true", help="show tracebacks and debug logs")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name in COMMANDS:
+        if only is not None and name not in only:
+            continue
         try:
             module = importlib.import_module(f"app.commands.{name}")
         except ModuleNotFoundError as err:
@@ -39,9 +41,20 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _named_command(argv: Sequence[str]) -> str | None:
+    """The subcommand `argv` names before any other option, if any (so only its module is imported:
+    importing every command costs about a second of start-up, mostly rerun and scipy)."""
+    for arg in argv:
+        if arg != "--debug":
+            return arg if arg in COMMANDS else None
+    return None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the `graspmap` console script."""
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    named = _named_command(argv)
+    parser = build_parser(None if named is None else (named,))
     args = parser.parse_args(argv)
     logging.basicConfig(
         level=logging.DEBUG if args.debug else logging.INFO,

@@ -1,0 +1,274 @@
+"""`graspmap bench`: how fast the map update is, measured in one run against a plain Python loop of
+eq. 3, a 1 mm grid, OctoMap (optional `pyoctomap`) and, end to end, `graspmap map` on a CSV.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mapping.grid import GridSpec, ProbabilisticMap
+from mapping.sensor_models import L_EPS, PaperModel
+
+ORIGIN_CM = (12.5, -17.5, -33.0)  # the default workspace: x 12.5..47.5, y -17.5..17.5, z -33..2
+POOL = 1 << 22  # samples generated once and fed repeatedly (generation is not what we time)
+FEED = 1 << 21  # samples per update call: memory stays bounded for 100 million
+
+#: The competitor of `graspmap map` end to end: read the CSV with pyarrow, insert into OctoMap.
+OCTOMAP_SCRIPT = """
+import sys
+import numpy as np
+import pyarrow.csv as pc
+import pyoctomap
+t = pc.read_csv(sys.argv[1])
+xyz = np.stack([t.column(c).to_numpy() for c in ("x_cm", "y_cm", "z_cm")], axis=1)
+tree = pyoctomap.OcTree(0.5)
+tree.updateNodes(xyz.tolist(), True)
+print(tree.size())
+"""
+
+
+def _reflect(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """Fold a walk into [lo, hi] (a triangle wave), so it bounces off the limits."""
+    span = hi - lo
+    w = np.mod(x - lo, 2.0 * span)
+    return lo + span - np.abs(w - span)
+
+
+def exploration_samples(n: int, seed: int = 0) -> np.ndarray:
+    """(n, 3) tracker-frame cm of three fingers (interleaved, as the Liberty reports them) sliding
+    over a 4 cm-radius, 30 cm-tall bottle at (30, 0) as random walks, lifting off now and then (the
+    reach, about 1/6 of the time), with 0.1 cm tracker noise. Consecutive samples are close, as in
+    a real exploration, which is what the caches see."""
+    rng = np.random.default_rng(seed)
+    m = n // 3 + 1
+    fingers = []
+    for f in range(3):
+        ang = 2.0 * math.pi * f / 3.0 + np.cumsum(rng.normal(0.0, 0.006, m))
+        z = _reflect(-15.0 + np.cumsum(rng.normal(0.0, 0.05, m)), -30.0, 0.0)
+        lift = np.maximum(0.0, _reflect(np.cumsum(rng.normal(0.0, 0.02, m)), 0.0, 12.0) - 10.0)
+        r = 4.0 + lift
+        fingers.append(np.stack([30.0 + r * np.cos(ang), r * np.sin(ang), z], axis=1))
+    out = np.stack(fingers, axis=1).reshape(-1, 3)[:n]
+    return out + rng.normal(0.0, 0.1, out.shape)
+
+
+def _feed(pool: np.ndarray, n: int) -> Iterator[np.ndarray]:
+    done = 0
+    while done < n:
+        start = done % pool.shape[0]
+        take = min(FEED, n - done, pool.shape[0] - start)
+        yield pool[start:start + take]
+        done += take
+
+
+def _row(name: str, samples: int, seconds: float, note: str = "") -> dict[str, Any]:
+    return {"name": name, "samples": int(samples), "seconds": seconds,
+            "samples_per_s": samples / seconds if seconds > 0 else math.inf, "note": note}
+
+
+def time_update(n: int, cell_cm: float = 0.5, pool: np.ndarray | None = None,
+                passes: int = 1) -> dict[str, Any]:
+    """The paper update (sigma 0.2 cm) of `n` samples on a fresh map; the last of `passes` is timed."""
+    pool = exploration_samples(min(n, POOL)) if pool is None else pool
+    m = ProbabilisticMap(GridSpec(ORIGIN_CM, 35.0, cell_cm), PaperModel(0.2), 0.7)
+    seconds = 0.0
+    for _ in range(passes):
+        seconds = 0.0
+        for chunk in _feed(pool, n):
+            t0 = time.perf_counter()
+            m.update(chunk)
+            seconds += time.perf_counter() - t0
+    label = "first pass" if passes == 1 else f"pass {passes} (map already holds the samples)"
+    return _row(f"paper update, {cell_cm * 10:g} mm cells", n, seconds,
+                f"{label}; {m.occupied_count} occupied")
+
+
+def python_loop_eq3(points: np.ndarray, spec: GridSpec, sigma_cm: float = 0.2) -> list[float]:
+    """The seed's eqs. 5 and 3 one sample at a time in plain Python (the reference for speed)."""
+    n = spec.n
+    prob = [0.5] * spec.size
+    ox, oy, oz = spec.origin_cm
+    cell, side = spec.cell_cm, spec.side_cm
+    k = 1.0 / (2.0 * sigma_cm * sigma_cm)
+    for x, y, z in points.tolist():
+        u, v, w = x - ox, y - oy, z - oz
+        if not (0.0 <= u < side and 0.0 <= v < side and 0.0 <= w < side):
+            continue
+        i, j, kk = int(u / cell), int(v / cell), int(w / cell)
+        du, dv, dw = u - (i + 0.5) * cell, v - (j + 0.5) * cell, w - (kk + 0.5) * cell
+        lik = math.exp(-(du * du + dv * dv + dw * dw) * k)
+        lik = min(max(lik, L_EPS), 1.0 - L_EPS)
+        f = (i * n + j) * n + kk
+        p = prob[f]
+        prob[f] = lik * p / (lik * p + (1.0 - lik) * (1.0 - p))
+    return prob
+
+
+def time_python_loop(n: int) -> dict[str, Any]:
+    """Plain per-sample Python loop of eq. 3 on `n` samples."""
+    pts = exploration_samples(n, seed=1)
+    spec = GridSpec(ORIGIN_CM)
+    t0 = time.perf_counter()
+    python_loop_eq3(pts, spec)
+    return _row("plain Python loop of eq. 3", n, time.perf_counter() - t0, "one sample at a time")
+
+
+def octomap_available() -> bool:
+    """True when the optional `pyoctomap` (extra graspmap[bench]) is importable."""
+    return importlib.util.find_spec("pyoctomap") is not None
+
+
+def time_octomap(n: int) -> dict[str, Any]:
+    """OctoMap's updateNodes (hit, 0.5 cm resolution) on the same kind of samples."""
+    import pyoctomap
+
+    pts = exploration_samples(n, seed=0)
+    tree = pyoctomap.OcTree(0.5)
+    t0 = time.perf_counter()
+    tree.updateNodes(pts.tolist(), True)  # a list is faster to iterate in pyoctomap than an array
+    return _row("OctoMap updateNodes (pyoctomap)", n, time.perf_counter() - t0,
+                f"0.5 cm leaves; {tree.size()} nodes")
+
+
+def write_samples_csv(path: Path, n: int) -> None:
+    """A samples CSV (time_s,sensor,x_cm,y_cm,z_cm) of `n` exploration samples, 3 stations at 240 Hz."""
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+
+    xyz = exploration_samples(n, seed=2)
+    table = pa.table({
+        "time_s": np.arange(n) // 3 / 240.0, "sensor": np.tile(np.arange(1, 4), n // 3 + 1)[:n],
+        "x_cm": xyz[:, 0], "y_cm": xyz[:, 1], "z_cm": xyz[:, 2],
+    })
+    with open(path, "wb") as f:
+        f.write(b"time_s,sensor,x_cm,y_cm,z_cm\n")  # pyarrow would quote the names
+        pacsv.write_csv(table, f, pacsv.WriteOptions(include_header=False))
+
+
+def _time_process(argv: Sequence[str], repeat: int) -> float:
+    best = math.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        proc = subprocess.run(list(argv), capture_output=True, text=True, check=False)
+        dt = time.perf_counter() - t0
+        if proc.returncode != 0:
+            tail = (proc.stderr.strip().splitlines() or ["no output"])[-1]
+            raise RuntimeError(f"{' '.join(argv[:4])}... failed: {tail}")
+        best = min(best, dt)
+    return best
+
+
+def time_end_to_end(n: int, repeat: int = 1) -> dict[str, Any]:
+    """Whole processes on an n-sample CSV (start-up and imports included): `graspmap map` and, if
+    pyoctomap is installed, a pyarrow + OctoMap script. Best of `repeat` runs each."""
+    with tempfile.TemporaryDirectory(prefix="graspmap-bench-") as tmp:
+        csv = Path(tmp) / "samples.csv"
+        write_samples_csv(csv, n)
+        ours = _time_process([sys.executable, "-m", "app", "map", str(csv), "--no-progress"], repeat)
+        out: dict[str, Any] = {"samples": n, "graspmap_map_s": ours, "octomap_script_s": None,
+                               "ratio_octomap_over_graspmap": None}
+        if octomap_available():
+            theirs = _time_process([sys.executable, "-c", OCTOMAP_SCRIPT, str(csv)], repeat)
+            out["octomap_script_s"] = theirs
+            out["ratio_octomap_over_graspmap"] = theirs / ours
+    return out
+
+
+def run_bench(sizes: Sequence[int], *, loop_samples: int, grid_samples: int,
+              octomap_samples: int, e2e_samples: int, repeat: int = 1,
+              progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Every measurement, as a JSON-ready dict (rates in samples per second)."""
+    def say(what: str) -> None:
+        if progress is not None:
+            progress(what)
+
+    pool = exploration_samples(min(max(sizes), POOL))
+    update_rows = []
+    for n in sizes:
+        say(f"paper update, {n} samples")
+        update_rows.append(time_update(int(n), 0.5, pool))
+    say(f"plain Python loop, {loop_samples} samples")
+    loop = time_python_loop(loop_samples)
+    best = max(update_rows, key=lambda r: r["samples_per_s"])
+    grid_pool = pool[:grid_samples] if grid_samples <= pool.shape[0] else None
+    say(f"1 mm vs 5 mm grids, {grid_samples} samples")
+    grids = {
+        "samples": grid_samples,
+        "first_5mm": time_update(grid_samples, 0.5, grid_pool),
+        "first_1mm": time_update(grid_samples, 0.1, grid_pool),
+        "again_5mm": time_update(grid_samples, 0.5, grid_pool, passes=2),
+        "again_1mm": time_update(grid_samples, 0.1, grid_pool, passes=2),
+    }
+    grids["ratio_first_1mm_over_5mm"] = (grids["first_1mm"]["samples_per_s"]
+                                         / grids["first_5mm"]["samples_per_s"])
+    grids["ratio_again_1mm_over_5mm"] = (grids["again_1mm"]["samples_per_s"]
+                                         / grids["again_5mm"]["samples_per_s"])
+    octo = None
+    if octomap_available() and octomap_samples > 0:
+        say(f"OctoMap updateNodes, {octomap_samples} samples")
+        octo = time_octomap(octomap_samples)
+    e2e = None
+    if e2e_samples > 0:
+        say(f"end to end on a {e2e_samples}-sample CSV")
+        e2e = time_end_to_end(e2e_samples, repeat)
+    return {
+        "update": update_rows,
+        "python_loop": loop,
+        "ratio_update_over_loop": best["samples_per_s"] / loop["samples_per_s"],
+        "grids": grids,
+        "octomap": octo,
+        "ratio_update_over_octomap": (best["samples_per_s"] / octo["samples_per_s"]) if octo else None,
+        "end_to_end": e2e,
+        "environment": {
+            "python": platform.python_version(), "numpy": np.__version__,
+            "machine": platform.machine(), "cpus": os.cpu_count(),
+        },
+    }
+
+
+def _rate(r: float) -> str:
+    return f"{r / 1e6:10.2f} M" if r >= 1e5 else f"{r / 1e3:10.1f} k"
+
+
+def format_table(res: dict[str, Any]) -> str:
+    """One plain-text table of the results of `run_bench`."""
+    rows: list[dict[str, Any]] = [*res["update"], res["python_loop"]]
+    g = res["grids"]
+    rows += [g["first_5mm"], g["first_1mm"], g["again_5mm"], g["again_1mm"]]
+    if res["octomap"]:
+        rows.append(res["octomap"])
+    lines = [f"{'measurement':36s} {'samples':>11s} {'seconds':>9s} {'samples/s':>12s}  note",
+             "-" * 100]
+    for r in rows:
+        lines.append(f"{r['name']:36s} {r['samples']:11d} {r['seconds']:9.3f} {_rate(r['samples_per_s'])}"
+                     f"  {r['note']}")
+    lines.append("-" * 100)
+    lines.append(f"vectorised update / Python loop: {res['ratio_update_over_loop']:.0f}x")
+    lines.append(f"1 mm / 5 mm grid rate: first pass {g['ratio_first_1mm_over_5mm']:.2f}, "
+                 f"map already holding the samples {g['ratio_again_1mm_over_5mm']:.2f}")
+    if res["ratio_update_over_octomap"] is not None:
+        lines.append(f"vectorised update / OctoMap updateNodes: {res['ratio_update_over_octomap']:.1f}x")
+    else:
+        lines.append("OctoMap: not measured (pip install 'graspmap[bench]' for pyoctomap)")
+    e = res["end_to_end"]
+    if e:
+        text = f"end to end, {e['samples']} samples CSV: graspmap map {e['graspmap_map_s']:.2f} s"
+        if e["octomap_script_s"] is not None:
+            text += (f", pyarrow + OctoMap script {e['octomap_script_s']:.2f} s "
+                     f"(ratio {e['ratio_octomap_over_graspmap']:.2f})")
+        lines.append(text)
+    env = res["environment"]
+    lines.append(f"python {env['python']}, numpy {env['numpy']}, {env['machine']}, {env['cpus']} cpus")
+    return "\n".join(lines)

@@ -1,0 +1,72 @@
+"""`graspmap bench`: samples per second of the map update (one table, or --json), against a plain
+Python loop of eq. 3, a 1 mm grid, OctoMap when pyoctomap is installed, and end to end on a CSV.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Any
+
+from app.config import ConfigError
+
+FULL = {"sizes": "1e6,1e7,1e8", "loop_samples": 200_000, "grid_samples": 2_000_000,
+        "octomap_samples": 1_000_000, "e2e_samples": 1_000_000, "repeat": 3}
+QUICK = {"sizes": "1e5,1e6", "loop_samples": 20_000, "grid_samples": 200_000,
+         "octomap_samples": 100_000, "e2e_samples": 200_000, "repeat": 1}
+
+
+def _count(name: str, text: str) -> int:
+    try:
+        value = float(text)
+    except ValueError:
+        raise ConfigError(f"--{name} is {text!r}, expected a sample count such as 1e6") from None
+    if not (value >= 0 and value == int(value)):
+        raise ConfigError(f"--{name} is {text!r}, expected a whole number >= 0")
+    return int(value)
+
+
+def add_parser(subparsers: Any) -> None:
+    """Register `graspmap bench`."""
+    p = subparsers.add_parser(
+        "bench", help="measure the map update speed",
+        description="Samples per second of the paper update, a Python loop, grids, OctoMap.",
+    )
+    p.add_argument("--json", action="store_true", help="print the results as JSON")
+    p.add_argument("--sizes", metavar="N,N,...",
+                   help=f"sample counts for the update (default {FULL['sizes']})")
+    p.add_argument("--quick", action="store_true", help="small sizes: a run of a few seconds")
+    p.add_argument("--loop-samples", metavar="N", help="samples for the plain Python loop")
+    p.add_argument("--grid-samples", metavar="N", help="samples for the 1 mm vs 5 mm comparison")
+    p.add_argument("--octomap-samples", metavar="N", help="samples for OctoMap (0: skip)")
+    p.add_argument("--e2e-samples", metavar="N",
+                   help="rows of the CSV for the end-to-end processes (0: skip)")
+    p.add_argument("--repeat", metavar="N", help="end-to-end runs, best kept")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the benchmark and print the table (or JSON) on stdout; progress on stderr."""
+    from app.bench import format_table, run_bench
+
+    base = QUICK if args.quick else FULL
+    sizes = [_count("sizes", s) for s in (args.sizes or base["sizes"]).split(",") if s.strip()]
+    if not sizes or min(sizes) < 1:
+        raise ConfigError(f"--sizes is {args.sizes!r}, expected counts >= 1 such as 1e6,1e7")
+
+    def pick(name: str) -> int:
+        given = getattr(args, name)
+        return int(base[name]) if given is None else _count(name.replace("_", "-"), given)
+
+    loop = pick("loop_samples")
+    if loop < 1:
+        raise ConfigError("--loop-samples is 0, expected at least 1")
+    res = run_bench(
+        sizes, loop_samples=loop, grid_samples=max(1, pick("grid_samples")),
+        octomap_samples=pick("octomap_samples"), e2e_samples=pick("e2e_samples"),
+        repeat=max(1, pick("repeat")),
+        progress=lambda what: print(f"graspmap bench: {what}", file=sys.stderr, flush=True),
+    )
+    print(json.dumps(res, indent=2) if args.json else format_table(res))
+    return 0

@@ -1,0 +1,172 @@
+"""`graspmap map RECORDING`: build the final map of a recorded exploration offline, print a summary
+and write the exports (npz, PLY). The same model and intervals as a live session, as fast as numpy goes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from app.config import ExperimentConfig, load_config
+from mapping.errors import MappingError
+from mapping.grid import GridSpec, ProbabilisticMap, UpdateStats
+from mapping.sensor_models import MODEL_NAMES, make_model
+
+
+class _Progress:
+    """Progress on stderr, only once the job has run for `after_s` (short jobs stay quiet)."""
+
+    def __init__(self, stream: TextIO, enabled: bool, after_s: float = 2.0) -> None:
+        self.stream = stream
+        self.enabled = enabled
+        self.after_s = after_s
+        self.t0 = time.monotonic()
+        self._last = -1e9
+        self.printed = False
+        self.tty = bool(getattr(stream, "isatty", lambda: False)())
+
+    def __call__(self, what: str, fraction: float) -> None:
+        now = time.monotonic()
+        if not self.enabled or now - self.t0 < self.after_s or now - self._last < (0.5 if self.tty else 5.0):
+            return
+        self._last = now
+        text = f"graspmap map: {what} {100.0 * min(max(fraction, 0.0), 1.0):5.1f}%"
+        self.stream.write(("\r" + text) if self.tty else (text + "\n"))
+        self.stream.flush()
+        self.printed = True
+
+    def done(self) -> None:
+        if self.printed and self.tty:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def add_parser(subparsers: Any) -> None:
+    """Register `graspmap map`."""
+    p = subparsers.add_parser(
+        "map", help="build the map of a recording (samples CSV or session directory)",
+        description="Build the probabilistic map of a recorded exploration and print a summary.",
+    )
+    p.add_argument("recording", metavar="RECORDING", type=Path,
+                   help="samples CSV (time_s,sensor,x_cm,y_cm,z_cm,...) or a session directory")
+    p.add_argument("--config", metavar="F.toml", type=Path,
+                   help="experiment config (TOML; default: a session directory's session.toml)")
+    p.add_argument("--origin", metavar="X,Y,Z",
+                   help="workspace minimum corner in tracker cm (overrides the config)")
+    p.add_argument("--sensor-model", choices=MODEL_NAMES, help="sensor model (default: config, paper)")
+    p.add_argument("--threshold", type=float, metavar="P",
+                   help="occupancy threshold 0.5 < P < 1 (default: config, 0.7)")
+    p.add_argument("--interval", type=float, metavar="S",
+                   help="update interval in recording seconds, for the centroid history (default 1)")
+    p.add_argument("--export", metavar="OUT.npz", type=Path, help="write the map as .npz")
+    p.add_argument("--ply", metavar="OUT.ply", type=Path,
+                   help="write occupied cell centres (tracker frame cm) with probability as PLY")
+    p.add_argument("--fuse-cloud", metavar="CLOUD", type=Path,
+                   help="fuse a depth-camera cloud (PLY or .npy) with the fingers' maps")
+    p.add_argument("--no-progress", action="store_true", help="no progress on stderr")
+    p.set_defaults(run=run)
+
+
+def interval_bounds(t_s: np.ndarray, interval_s: float) -> np.ndarray:
+    """Start indices of the runs of samples in the same interval of `interval_s` from the first sample."""
+    if t_s.size == 0:
+        return np.zeros(1, dtype=np.int64)
+    k = np.floor((t_s - t_s[0]) / interval_s)
+    return np.concatenate([[0], np.flatnonzero(np.diff(k)) + 1]).astype(np.int64)
+
+
+def build_map(cfg: ExperimentConfig, xyz_cm: np.ndarray, station: np.ndarray, t_s: np.ndarray, *,
+              cloud: Path | None = None, progress: _Progress | None = None
+              ) -> tuple[ProbabilisticMap, UpdateStats, np.ndarray, np.ndarray]:
+    """The final map of (N, 3) tracker-cm finger samples, interval by interval.
+
+    Returns (map, update totals, centroid history (K, 3) workspace cm, its times (K,) s).
+    """
+    fused = None
+    if cloud is not None:
+        from app.fusion_cli import build_fused_map, update_fingers
+
+        fused = build_fused_map(cfg, cloud_path=cloud)
+        pmap = fused.fused()
+    else:
+        spec = GridSpec(origin_cm=cfg.origin_cm, side_cm=cfg.side_cm, cell_cm=cfg.cell_cm)
+        pmap = ProbabilisticMap(spec, make_model(cfg.sensor_model, cfg.sigma_cm, cfg.p_hit),
+                                cfg.threshold)
+    bounds = np.append(interval_bounds(t_s, cfg.interval_s), t_s.size)
+    used = outside = nonfinite = 0
+    history: list[np.ndarray] = []
+    history_t: list[float] = []
+    n = t_s.size
+    start = 0
+    for i in range(1, bounds.size):
+        end = int(bounds[i])
+        if end <= start:
+            continue
+        if fused is not None:
+            st = update_fingers(fused, cfg, xyz_cm[start:end], station[start:end])
+        else:
+            st = pmap.update(xyz_cm[start:end])
+        used += st.used
+        outside += st.outside
+        nonfinite += st.nonfinite
+        history.append(pmap.centroid_ws_cm())
+        history_t.append(float(t_s[end - 1]))
+        if progress is not None:
+            progress("mapping", end / n)
+        start = end
+    hist = np.array(history).reshape(-1, 3)
+    return pmap, UpdateStats(used, outside, nonfinite), hist, np.array(history_t)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Load, preprocess, map, summarise, export. Known failures raise (main prints one line)."""
+    from app.export import export_npz, summary_lines
+    from app.preprocess import SamplePreprocessor
+    from devices.recording import load_samples
+
+    for out in (args.export, args.ply):
+        if out is not None and not (out.parent if str(out.parent) else Path(".")).is_dir():
+            raise MappingError(f"cannot write {out}: directory {out.parent} does not exist")
+    config_path = args.config
+    if config_path is None and args.recording.is_dir():
+        # a session directory carries the config it was recorded with (origin, fingers, ...)
+        saved = args.recording / "session.toml"
+        config_path = saved if saved.is_file() else None
+    cfg = load_config(config_path, {
+        "origin_cm": args.origin, "sensor_model": args.sensor_model,
+        "threshold": args.threshold, "interval_s": args.interval,
+    })
+    progress = _Progress(sys.stderr, enabled=not args.no_progress)
+    loaded = load_samples(args.recording, progress=lambda f: progress("reading", f))
+    for w in loaded.warnings:
+        print(f"graspmap map: warning: {w}", file=sys.stderr)
+    prepared = SamplePreprocessor(cfg).process(loaded.batch)
+    pmap, totals, history, history_t = build_map(
+        cfg, prepared.map_xyz_cm, prepared.map_station, prepared.map_t_s,
+        cloud=args.fuse_cloud, progress=progress,
+    )
+    progress.done()
+    lines = summary_lines(pmap, samples_read=loaded.rows,
+                          skipped_nonfinite=loaded.skipped_nonfinite,
+                          dropped=prepared.dropped, mapped=totals)
+    others = len(loaded.batch) - len(prepared.fingers)
+    if others:
+        lines.insert(1, f"samples of other stations (not fingers): {others}")
+    if args.export is not None:
+        export_npz(args.export, pmap, samples_used=totals.used,
+                   extra={"centroid_history_cm": history, "centroid_history_t_s": history_t,
+                          "sensor_model": cfg.sensor_model, "sigma_cm": cfg.sigma_cm})
+        lines.append(f"wrote {args.export}")
+    if args.ply is not None:
+        from mapping.pointcloud import write_ply
+
+        write_ply(args.ply, pmap.occupied_centres_ws_cm() + pmap.spec.origin,
+                  pmap.occupied_probability())
+        lines.append(f"wrote {args.ply}")
+    print("\n".join(lines))
+    return 0

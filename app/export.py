@@ -1,0 +1,136 @@
+"""The map export (`.npz`, the layout of issue 2) and the short text summary, shared by `graspmap map`
+and the live/replay sessions. Files are written to a temporary name and renamed: never half-written.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mapping.errors import MappingError
+from mapping.grid import ProbabilisticMap, UpdateStats
+
+
+def _history_arrays(history: Iterable[Any]) -> dict[str, np.ndarray]:
+    """centroid_history_cm (K, 3) and, for (update, t_s, centroid) entries, centroid_history_t_s (K,)."""
+    items = list(history)
+    if not items:
+        return {"centroid_history_cm": np.empty((0, 3))}
+    first = items[0]
+    if isinstance(first, tuple) and len(first) == 3:
+        return {
+            "centroid_history_cm": np.array([np.asarray(c, np.float64).reshape(3) for _, _, c in items]),
+            "centroid_history_t_s": np.array([float(t) for _, t, _ in items]),
+        }
+    return {"centroid_history_cm": np.asarray(items, dtype=np.float64).reshape(-1, 3)}
+
+
+def export_arrays(pmap: ProbabilisticMap, *, samples_used: int | None = None,
+                  threshold: float | None = None) -> dict[str, np.ndarray]:
+    """The issue-2 npz arrays of `pmap` (centroid in the workspace frame, NaN when none occupied)."""
+    from mapping import spherical  # scipy.ndimage: imported only when exporting
+
+    spec = pmap.spec
+    thr = pmap.threshold if threshold is None else float(threshold)
+    prob = pmap.probability()
+    centroid = pmap.centroid_ws_cm()
+    radius, theta, phi = spherical.shell_radius(prob, spec, centroid, thr)
+    return {
+        "probability": prob,
+        "origin_cm": spec.origin,
+        "cell_cm": np.float64(spec.cell_cm),
+        "side_cm": np.float64(spec.side_cm),
+        "threshold": np.float64(thr),
+        "centroid_cm": centroid,
+        "samples_used": np.int64(pmap.samples_used if samples_used is None else samples_used),
+        "occupied_count": np.int64(pmap.occupied_count),
+        "occupied_ijk": pmap.occupied_ijk(),
+        "shell_radius_cm": radius,
+        "theta": theta,
+        "phi": phi,
+    }
+
+
+def export_npz(path: str | Path, pmap: ProbabilisticMap, *, samples_used: int | None = None,
+               extra: Mapping[str, Any] | None = None,
+               centroid_history: Iterable[Any] | None = None,
+               threshold: float | None = None) -> Path:
+    """Write the map to `path` (.npz) atomically and return the path.
+
+    Arrays: probability (n, n, n) float64 ([i, j, k] = the cell centred at origin + (i+0.5, j+0.5,
+    k+0.5) * cell, tracker frame), origin_cm (3,), cell_cm (), side_cm (), threshold (),
+    centroid_cm (3,) workspace frame (NaN when nothing is occupied), samples_used (),
+    occupied_count (), occupied_ijk (M, 3), shell_radius_cm (n_theta, n_phi), theta (n_theta,),
+    phi (n_phi,) (conventions in mapping.spherical); centroid_history_cm (K, 3) workspace frame
+    (and centroid_history_t_s (K,)) when a history is given, as `centroid_history` (entries
+    (update, t_s, centroid) or centroids) or as `extra["centroid_history_cm"]`. Other `extra` items
+    are stored as they are.
+    """
+    out = Path(path)
+    arrays = export_arrays(pmap, samples_used=samples_used, threshold=threshold)
+    if centroid_history is not None:
+        arrays.update(_history_arrays(centroid_history))
+    for key, value in (extra or {}).items():
+        if key == "centroid_history_cm":
+            arrays.update(_history_arrays(np.asarray(value, dtype=np.float64).reshape(-1, 3)))
+        else:
+            arrays[key] = np.asarray(value)
+    parent = out.parent if str(out.parent) else Path(".")
+    if not parent.is_dir():
+        raise MappingError(f"cannot write {out}: directory {parent} does not exist")
+    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=parent)
+    try:
+        with os.fdopen(fd, "wb") as f:  # a file object: numpy does not append ".npz" to it
+            np.savez_compressed(f, **arrays)
+        os.replace(tmp, out)
+    except OSError as err:
+        Path(tmp).unlink(missing_ok=True)
+        raise MappingError(f"cannot write {out}: {err.strerror or err}") from err
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return out
+
+
+def _fmt(v: Sequence[float] | np.ndarray) -> str:
+    return "(" + ", ".join(f"{float(x):.2f}" for x in v) + ")"
+
+
+def summary_lines(pmap: ProbabilisticMap, *, samples_read: int | None = None,
+                  skipped_nonfinite: int = 0, dropped: Mapping[str, int] | None = None,
+                  mapped: UpdateStats | None = None) -> list[str]:
+    """A few lines for a person: samples read / used / outside / non-finite, occupied cells, centroid.
+
+    samples_read: rows of the recording; skipped_nonfinite: rows the loader dropped for NaN/inf;
+    dropped: samples the preprocessor left out, by reason (other stations are not counted);
+    mapped: the update totals when they are not pmap's own (a fused map).
+    """
+    lines: list[str] = []
+    if mapped is None:
+        mapped = UpdateStats(pmap.samples_used, pmap.samples_outside, pmap.samples_nonfinite)
+    if samples_read is not None:
+        read = f"samples read: {samples_read}"
+        if skipped_nonfinite:
+            read += f" ({skipped_nonfinite} rows with NaN/inf coordinates skipped)"
+        lines.append(read)
+    kept = ", ".join(f"{k} {v}" for k, v in sorted((dropped or {}).items()) if v)
+    lines.append(
+        f"samples mapped: used {mapped.used}, outside the workspace {mapped.outside}, "
+        f"non-finite {mapped.nonfinite}" + (f"; left out: {kept}" if kept else "")
+    )
+    model = getattr(pmap.model, "name", "fused")
+    lines.append(
+        f"occupied cells: {pmap.occupied_count} with P >= {pmap.threshold:g} "
+        f"({pmap.touched_count} cells touched; model {model}, cell {pmap.spec.cell_cm:g} cm)"
+    )
+    c = pmap.centroid_ws_cm()
+    if np.isfinite(c).all():
+        lines.append(f"centroid: workspace {_fmt(c)} cm, tracker {_fmt(pmap.centroid_tracker_cm())} cm")
+    else:
+        lines.append("centroid: none (no occupied cell)")
+    return lines

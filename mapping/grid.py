@@ -1,0 +1,503 @@
+"""The workspace grid and the probabilistic occupancy map built on it (the seed paper's eqs. 3-5).
+
+Log-odds are fixed-point int64 so updates are exact sums: bit-identical whatever the interval split.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import mmap
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, NamedTuple
+
+import numpy as np
+
+from mapping.errors import MappingError
+
+if TYPE_CHECKING:
+    from mapping.sensor_models import SensorModel
+
+#: Fixed-point units per nat of log-odds: a delta is rounded to 2**-24 nat (6e-8), far below any
+#: evidence a sample carries; an int64 cell holds 4e10 maximal (13.8 nat) samples before overflow.
+LOGODDS_SCALE: int = 2**24
+
+#: Samples processed per internal chunk: keeps the temporaries small and in cache.
+CHUNK: int = 1 << 13
+#: Below this many samples a chunk is located with whole-array (N, 3) operations instead.
+SMALL: int = 2048
+
+
+def lazy_zeros(size: int, dtype: type | np.dtype) -> np.ndarray:
+    """A (size,) zero array whose pages are mapped on first touch, in 4 kB pages.
+
+    For a fine grid the first visit to scattered cells then costs a predictable page fault each;
+    numpy's own large allocations ask for 2 MB pages, whose on-demand compaction made the first pass
+    over a 1 mm grid vary from 0.1 s to 2.5 s on a busy machine.
+    """
+    dt = np.dtype(dtype)
+    nbytes = size * dt.itemsize
+    if nbytes < (8 << 20) or not hasattr(mmap, "MADV_NOHUGEPAGE"):
+        return np.zeros(size, dtype=dt)
+    mm = mmap.mmap(-1, nbytes, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
+    with contextlib.suppress(OSError):
+        mm.madvise(mmap.MADV_NOHUGEPAGE)
+    return np.frombuffer(mm, dtype=dt, count=size)  # the array keeps the mapping alive
+
+
+def logit(p: float) -> float:
+    """log(p / (1 - p)) in nats, for 0 < p < 1."""
+    return math.log(p) - math.log1p(-p)
+
+
+def to_q(nats: float | np.ndarray) -> np.ndarray:
+    """Nats to fixed-point int64 (round half to even)."""
+    return np.rint(np.asarray(nats, dtype=np.float64) * LOGODDS_SCALE).astype(np.int64)
+
+
+def probability_from_q(logodds_q: np.ndarray) -> np.ndarray:
+    """P = 1 / (1 + exp(-l)) as float64, same shape as `logodds_q`."""
+    l_nats = np.asarray(logodds_q, dtype=np.float64) / LOGODDS_SCALE
+    return 0.5 * (1.0 + np.tanh(0.5 * l_nats))  # stable for any magnitude
+
+
+@dataclass(frozen=True)
+class GridSpec:
+    """A cube of `side_cm` whose minimum corner is `origin_cm` (tracker frame), cut into cells.
+
+    Cell (i, j, k) covers [i*cell, (i+1)*cell) x ... in the workspace frame (p_ws = p_tracker -
+    origin_cm); its centre is (i + 0.5) * cell. Flat index: i*n*n + j*n + k (C order).
+    """
+
+    origin_cm: tuple[float, float, float]
+    side_cm: float = 35.0
+    cell_cm: float = 0.5
+
+    def __post_init__(self) -> None:
+        origin = tuple(float(v) for v in np.asarray(self.origin_cm, dtype=np.float64).reshape(-1))
+        if len(origin) != 3 or not all(math.isfinite(v) for v in origin):
+            raise MappingError(f"grid origin_cm is {self.origin_cm!r}, expected 3 finite numbers")
+        object.__setattr__(self, "origin_cm", origin)
+        if not (math.isfinite(self.side_cm) and self.side_cm > 0):
+            raise MappingError(f"grid side_cm is {self.side_cm}, expected > 0")
+        if not (math.isfinite(self.cell_cm) and self.cell_cm > 0):
+            raise MappingError(f"grid cell_cm is {self.cell_cm}, expected > 0")
+        n = self.side_cm / self.cell_cm
+        if abs(n - round(n)) > 1e-9 * max(1.0, n) or round(n) < 1:
+            raise MappingError(
+                f"grid side_cm / cell_cm is {self.side_cm} / {self.cell_cm}, expected a whole number"
+            )
+        if round(n) > 2000:
+            raise MappingError(f"grid has {round(n)} cells per axis, expected <= 2000")
+
+    @property
+    def n(self) -> int:
+        """Cells per axis."""
+        return round(self.side_cm / self.cell_cm)
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """(n, n, n)."""
+        return (self.n, self.n, self.n)
+
+    @property
+    def size(self) -> int:
+        """n**3 cells."""
+        return self.n**3
+
+    @property
+    def origin(self) -> np.ndarray:
+        """origin_cm as a (3,) float64 array."""
+        return np.asarray(self.origin_cm, dtype=np.float64)
+
+    def to_workspace(self, p_tracker_cm: np.ndarray) -> np.ndarray:
+        """(N, 3) tracker-frame cm -> (N, 3) workspace-frame cm."""
+        return _points(p_tracker_cm) - self.origin
+
+    def cell_index(self, p_ws_cm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(N, 3) workspace cm -> (ijk (N, 3) int64, inside (N,) bool).
+
+        Rows outside [0, side) on any axis, or not finite, have inside False and ijk clipped to
+        the grid (meaningless for them).
+        """
+        p = _points(p_ws_cm)
+        with np.errstate(invalid="ignore"):
+            inside = ((p >= 0.0) & (p < self.side_cm)).all(axis=1)
+            fl = np.floor(np.nan_to_num(p, nan=-1.0, posinf=-1.0, neginf=-1.0) * (1.0 / self.cell_cm))
+        ijk = np.clip(fl, 0, self.n - 1).astype(np.int64)
+        return ijk, inside
+
+    def cell_centres_ws(self, ijk: np.ndarray) -> np.ndarray:
+        """(M, 3) int cell indices -> (M, 3) float64 workspace-frame cm of their centres."""
+        return (np.asarray(ijk, dtype=np.float64).reshape(-1, 3) + 0.5) * self.cell_cm
+
+    def flat_index(self, ijk: np.ndarray) -> np.ndarray:
+        """(M, 3) int -> (M,) int64 flat index."""
+        a = np.asarray(ijk, dtype=np.int64).reshape(-1, 3)
+        n = self.n
+        return (a[:, 0] * n + a[:, 1]) * n + a[:, 2]
+
+    def unravel(self, flat: np.ndarray) -> np.ndarray:
+        """(M,) flat index -> (M, 3) int64 ijk."""
+        f = np.asarray(flat, dtype=np.int64).reshape(-1)
+        n = self.n
+        return np.stack([f // (n * n), (f // n) % n, f % n], axis=1)
+
+
+def _points(p: np.ndarray) -> np.ndarray:
+    a = np.asarray(p, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != 3:
+        raise MappingError(f"points have shape {a.shape}, expected (N, 3)")
+    return a
+
+
+class _Locator:
+    """Containing cell and squared distance to its centre, for chunks of tracker-frame samples.
+
+    One fused pass per axis on preallocated buffers: this is the hot loop of every update.
+    """
+
+    def __init__(self, spec: GridSpec) -> None:
+        self.spec = spec
+        self.inv = 1.0 / spec.cell_cm
+        self.origin = spec.origin
+        self.n = float(spec.n)
+        self._strides = np.array([spec.n * spec.n, spec.n, 1], dtype=np.float64)
+        size = CHUNK
+        self._u = np.empty(size)
+        self._f = np.empty(size)
+        self._flat = np.empty(size)
+        self._d2 = np.empty(size)
+        self._ok = np.empty(size, dtype=bool)
+        self._m = np.empty(size, dtype=bool)
+
+    def locate(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(N <= CHUNK, 3) tracker cm -> (flat (M,) int64, d2 (M,) cm^2, inside (N,) bool)."""
+        m_rows = p.shape[0]
+        if m_rows <= SMALL:
+            return self._locate_small(p)
+        u, f, flat, d2 = self._u[:m_rows], self._f[:m_rows], self._flat[:m_rows], self._d2[:m_rows]
+        ok, m = self._ok[:m_rows], self._m[:m_rows]
+        n = self.n
+        with np.errstate(invalid="ignore"):
+            for a in range(3):
+                np.subtract(p[:, a], self.origin[a], out=u)
+                u *= self.inv
+                np.floor(u, out=f)
+                # NaN compares False, so non-finite rows fall outside here too
+                if a == 0:
+                    np.greater_equal(f, 0.0, out=ok)
+                else:
+                    np.greater_equal(f, 0.0, out=m)
+                    ok &= m
+                np.less(f, n, out=m)
+                ok &= m
+                u -= f
+                u -= 0.5
+                if a == 0:
+                    np.multiply(u, u, out=d2)
+                    flat[:] = f
+                else:
+                    u *= u
+                    d2 += u
+                    flat *= n
+                    flat += f
+        if ok.all():
+            idx = flat.astype(np.int64)
+            dist2 = d2 * self.spec.cell_cm**2
+        else:
+            idx = flat[ok].astype(np.int64)
+            dist2 = d2[ok] * self.spec.cell_cm**2
+        return idx, dist2, ok.copy()
+
+    def _locate_small(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Same result as `locate` in fewer numpy calls (they dominate for a few hundred samples)."""
+        u = p - self.origin
+        u *= self.inv
+        f = np.floor(u)
+        with np.errstate(invalid="ignore"):
+            ok = ((f >= 0.0) & (f < self.n)).all(axis=1)
+            u -= f  # inf - inf is NaN for a non-finite row, which `ok` drops
+            u -= 0.5
+            u *= u
+            d2 = u.sum(axis=1)
+            flat = f @ self._strides  # exact: integers far below 2**53
+        if not ok.all():
+            flat, d2 = flat[ok], d2[ok]
+        d2 *= self.spec.cell_cm**2
+        return flat.astype(np.int64), d2, ok
+
+
+class UpdateStats(NamedTuple):
+    """What one update did with its samples: used (inside the workspace, finite), outside, nonfinite."""
+
+    used: int
+    outside: int
+    nonfinite: int
+
+
+class ProbabilisticMap:
+    """Occupancy of every cell of `spec`, from samples through a sensor model.
+
+    The state is `logodds_q` (n, n, n) int64, fixed point (LOGODDS_SCALE per nat), prior 0 (P = 0.5).
+    Occupied means logodds_q >= threshold_q = round(logit(threshold) * LOGODDS_SCALE), compared in
+    integers. The occupied set, touched cells and moments M000, M100, M010, M001 (over occupied cell
+    indices, exact integers) are kept up to date from the cells each update changed, so an update
+    costs O(its samples), not O(grid).
+    """
+
+    def __init__(self, spec: GridSpec, model: SensorModel | None, threshold: float = 0.7) -> None:
+        if not (0.5 < float(threshold) < 1.0):
+            raise MappingError(f"map threshold is {threshold}, expected 0.5 < threshold < 1")
+        self.spec = spec
+        self.model = model
+        self.threshold = float(threshold)
+        self.threshold_q = int(to_q(logit(self.threshold)))
+        clamp = getattr(model, "clamp_q", None)
+        self.clamp_q: tuple[int, int] | None = None if clamp is None else (int(clamp[0]), int(clamp[1]))
+        # Large arrays are lazily mapped: untouched pages cost nothing.
+        self._lq = lazy_zeros(spec.size, np.int64)
+        self._touched = lazy_zeros(spec.size, np.bool_)
+        # position of each occupied cell in _occ_buf (grid-sized, allocated on first use; only
+        # the pages of occupied cells are ever touched)
+        self._occ_pos: np.ndarray | None = None
+        # The occupied set: an append-only list with tombstones, compacted when half dead.
+        self._occ_buf = np.empty(1024, dtype=np.int64)
+        self._occ_alive = np.zeros(1024, dtype=bool)
+        self._occ_len = 0
+        self._occ_dead = 0
+        self._occ_sorted: np.ndarray | None = None
+        self._locator: _Locator | None = None
+        self.touched_count = 0
+        self.m000 = 0
+        self.m100 = 0  # sums of i, j, k over occupied cells
+        self.m010 = 0
+        self.m001 = 0
+        self.samples_used = 0
+        self.samples_outside = 0
+        self.samples_nonfinite = 0
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_logodds_q(cls, spec: GridSpec, logodds_q: np.ndarray, threshold: float = 0.7,
+                       model: SensorModel | None = None) -> ProbabilisticMap:
+        """A map holding `logodds_q` ((n, n, n) or (n**3,) int64); O(grid) once (fusion uses it)."""
+        a = np.asarray(logodds_q)
+        if a.size != spec.size or a.dtype.kind not in "iu":
+            raise MappingError(
+                f"logodds_q has shape {a.shape} dtype {a.dtype}, expected {spec.shape} int64"
+            )
+        m = cls(spec, model, threshold)
+        m._lq = a.astype(np.int64, copy=True).reshape(-1)
+        m._touched = m._lq != 0
+        m.touched_count = int(np.count_nonzero(m._touched))
+        occ = np.flatnonzero(m._lq >= m.threshold_q).astype(np.int64)
+        m._occ_append(occ)
+        m._moments_add(occ, 1)
+        return m
+
+    def copy(self) -> ProbabilisticMap:
+        """An independent copy (same model object)."""
+        m = ProbabilisticMap(self.spec, self.model, self.threshold)
+        m._lq = self._lq.copy()
+        m._touched = self._touched.copy()
+        m._occ_append(self.occupied_flat())
+        for name in ("touched_count", "m000", "m100", "m010", "m001", "samples_used",
+                     "samples_outside", "samples_nonfinite"):
+            setattr(m, name, getattr(self, name))
+        return m
+
+    # ------------------------------------------------------------------ updates
+    def update(self, points_tracker_cm: np.ndarray) -> UpdateStats:
+        """Insert (N, 3) tracker-frame cm samples through the sensor model (eq. 3 in log-odds).
+
+        Samples outside [0, side) on any axis are ignored and counted; non-finite ones are counted
+        separately. Returns this update's UpdateStats; running totals are `samples_*`.
+        """
+        model = self.model
+        if model is None:
+            raise MappingError("this map has no sensor model; use add_logodds for raw evidence")
+        p = _points(points_tracker_cm)
+        used = outside = nonfinite = 0
+        containing = getattr(model, "containing_delta_q", None)
+        if self._locator is None:
+            self._locator = _Locator(self.spec)
+        locator = self._locator
+        for start in range(0, p.shape[0], CHUNK):
+            chunk = p[start:start + CHUNK]
+            flat, d2_cm2, ok = locator.locate(chunk)
+            n_in = flat.shape[0]
+            if n_in != chunk.shape[0]:
+                out_rows = chunk[~ok]
+                bad = int(np.count_nonzero(~np.isfinite(out_rows).all(axis=1)))
+                nonfinite += bad
+                outside += out_rows.shape[0] - bad
+            used += n_in
+            if not n_in:
+                continue
+            if containing is not None:
+                # fast path: the model's evidence goes to the containing cell only
+                self._apply(flat, containing(d2_cm2))
+            else:
+                ws = chunk - self.spec.origin
+                if n_in != chunk.shape[0]:
+                    ws = ws[ok]
+                self._apply(*model.evidence(ws, self.spec))
+        self.samples_used += used
+        self.samples_outside += outside
+        self.samples_nonfinite += nonfinite
+        return UpdateStats(used, outside, nonfinite)
+
+    def add_logodds(self, flat_idx: np.ndarray, delta_q: np.ndarray) -> None:
+        """Add raw fixed-point evidence `delta_q` (M,) int64 to cells `flat_idx` (M,) (repeats add up).
+
+        The map's clamp (HitModel) applies to the cells it changes.
+        """
+        idx = np.asarray(flat_idx).reshape(-1)
+        dq = np.asarray(delta_q).reshape(-1)
+        if idx.shape != dq.shape:
+            raise MappingError(f"flat_idx has {idx.shape[0]} entries but delta_q {dq.shape[0]}")
+        if idx.dtype.kind not in "iu" or dq.dtype.kind not in "iu":
+            raise MappingError(f"flat_idx and delta_q are {idx.dtype}/{dq.dtype}, expected integers")
+        if idx.size and (idx.min() < 0 or idx.max() >= self.spec.size):
+            raise MappingError(f"flat_idx spans {idx.min()}..{idx.max()}, expected 0..{self.spec.size - 1}")
+        for start in range(0, idx.size, CHUNK):
+            self._apply(idx[start:start + CHUNK].astype(np.int64, copy=False),
+                        dq[start:start + CHUNK].astype(np.int64, copy=False))
+
+    @staticmethod
+    def _unique(values: np.ndarray) -> np.ndarray:
+        """The distinct values of `values` (flat indices). A sort, but only of the entries of cells
+        that are new or changed state, which are few once the exploration is under way; a grid-sized
+        scratch array would cost a page fault per new cell on a fine grid instead."""
+        if values.size <= 1:
+            return values
+        v = np.sort(values)  # np.unique does the same with far more overhead on short arrays
+        keep = np.empty(v.size, dtype=bool)
+        keep[0] = True
+        np.not_equal(v[1:], v[:-1], out=keep[1:])
+        return v[keep]
+
+    def _apply(self, idx: np.ndarray, delta: np.ndarray) -> None:
+        """Add `delta` (M,) int64 at `idx` (M,) and update the bookkeeping from the changed cells."""
+        lq = self._lq
+        before = lq[idx]
+        np.add.at(lq, idx, delta)
+        after = lq[idx]
+        if self.clamp_q is not None:
+            # Every hit delta is >= 0, so clamping the sum equals OctoMap's clamp-after-each-hit.
+            np.clip(after, self.clamp_q[0], self.clamp_q[1], out=after)
+            lq[idx] = after
+        fresh = ~self._touched[idx]
+        if fresh.any():
+            new = self._unique(idx[fresh])
+            self._touched[new] = True
+            self.touched_count += int(new.size)
+        thr = self.threshold_q
+        was = before >= thr
+        now = after >= thr
+        changed = was != now
+        if changed.any():
+            cells = self._unique(idx[changed])
+            occ_now = lq[cells] >= thr
+            gained = cells[occ_now]
+            lost = cells[~occ_now]
+            if lost.size:
+                self._occ_remove(lost)
+                self._moments_add(lost, -1)
+            if gained.size:
+                self._occ_append(gained)
+                self._moments_add(gained, 1)
+
+    def _occ_append(self, cells: np.ndarray) -> None:
+        """Add distinct, not yet occupied flat indices to the occupied list (amortised O(len))."""
+        if cells.size == 0:
+            return
+        if self._occ_pos is None:
+            self._occ_pos = lazy_zeros(self.spec.size, np.int32)
+        end = self._occ_len + cells.size
+        if end > self._occ_buf.size:
+            cap = max(end, 2 * self._occ_buf.size)
+            self._occ_buf = np.resize(self._occ_buf, cap)
+            alive = np.zeros(cap, dtype=bool)
+            alive[:self._occ_len] = self._occ_alive[:self._occ_len]
+            self._occ_alive = alive
+        self._occ_buf[self._occ_len:end] = cells
+        self._occ_alive[self._occ_len:end] = True
+        self._occ_pos[cells] = np.arange(self._occ_len, end, dtype=np.int32)
+        self._occ_len = end
+        self._occ_sorted = None
+
+    def _occ_remove(self, cells: np.ndarray) -> None:
+        """Mark distinct occupied flat indices dead; compact once half the list is dead."""
+        assert self._occ_pos is not None
+        self._occ_alive[self._occ_pos[cells]] = False
+        self._occ_dead += cells.size
+        self._occ_sorted = None
+        if self._occ_dead * 2 > self._occ_len:
+            live = self._occ_buf[:self._occ_len][self._occ_alive[:self._occ_len]]
+            self._occ_len = self._occ_dead = 0
+            self._occ_alive[:] = False
+            self._occ_append(live)
+
+    def _moments_add(self, flat: np.ndarray, sign: int) -> None:
+        if flat.size == 0:
+            return
+        ijk = self.spec.unravel(flat)
+        s = ijk.sum(axis=0)
+        self.m000 += sign * int(flat.size)
+        self.m100 += sign * int(s[0])
+        self.m010 += sign * int(s[1])
+        self.m001 += sign * int(s[2])
+        self._occ_sorted = None
+
+    # ------------------------------------------------------------------ read-out
+    @property
+    def logodds_q(self) -> np.ndarray:
+        """(n, n, n) int64 fixed-point log-odds, a read-only view (write through add_logodds)."""
+        v = self._lq.reshape(self.spec.shape).view()
+        v.flags.writeable = False
+        return v
+
+    def logodds(self) -> np.ndarray:
+        """(n, n, n) float64 log-odds in nats."""
+        return self._lq.reshape(self.spec.shape) / float(LOGODDS_SCALE)
+
+    def probability(self) -> np.ndarray:
+        """(n, n, n) float64 occupancy probability; index [i, j, k] as in GridSpec."""
+        return probability_from_q(self._lq).reshape(self.spec.shape)
+
+    @property
+    def occupied_count(self) -> int:
+        """Cells with logodds_q >= threshold_q (= M000)."""
+        return self.m000
+
+    def occupied_flat(self) -> np.ndarray:
+        """(M,) int64 flat indices of occupied cells, ascending."""
+        if self._occ_sorted is None:
+            n = self._occ_len
+            self._occ_sorted = np.sort(self._occ_buf[:n][self._occ_alive[:n]])
+        return self._occ_sorted
+
+    def occupied_ijk(self) -> np.ndarray:
+        """(M, 3) int64 indices of occupied cells, in ascending flat order."""
+        return self.spec.unravel(self.occupied_flat())
+
+    def occupied_probability(self) -> np.ndarray:
+        """(M,) float64 probability of each occupied cell, in the order of occupied_ijk()."""
+        return probability_from_q(self._lq[self.occupied_flat()])
+
+    def occupied_centres_ws_cm(self) -> np.ndarray:
+        """(M, 3) float64 workspace-frame cm centres of occupied cells."""
+        return self.spec.cell_centres_ws(self.occupied_ijk())
+
+    def centroid_ws_cm(self) -> np.ndarray:
+        """(3,) workspace cm: (M100, M010, M001) / M000 over occupied cell centres; NaN if none."""
+        if self.m000 == 0:
+            return np.full(3, np.nan)
+        mean_ijk = np.array([self.m100, self.m010, self.m001], dtype=np.float64) / self.m000
+        return (mean_ijk + 0.5) * self.spec.cell_cm
+
+    def centroid_tracker_cm(self) -> np.ndarray:
+        """(3,) tracker-frame cm centroid; NaN if nothing is occupied."""
+        return self.centroid_ws_cm() + self.spec.origin

@@ -1,0 +1,78 @@
+"""Tests of `graspmap bench` on tiny sizes: table and JSON shapes, the reference loop (no timing)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from app.bench import (
+    ORIGIN_CM,
+    exploration_samples,
+    format_table,
+    octomap_available,
+    python_loop_eq3,
+    run_bench,
+)
+from app.cli import main
+from mapping.grid import GridSpec, ProbabilisticMap
+from mapping.sensor_models import PaperModel
+
+
+def test_python_loop_matches_the_vectorised_map() -> None:
+    spec = GridSpec(ORIGIN_CM)
+    pts = exploration_samples(3000, seed=4)
+    loop = np.array(python_loop_eq3(pts, spec)).reshape(spec.shape)
+    m = ProbabilisticMap(spec, PaperModel(0.2))
+    m.update(pts)
+    np.testing.assert_allclose(m.probability(), loop, atol=1e-6)
+
+
+def test_exploration_samples_stay_mostly_in_the_workspace() -> None:
+    pts = exploration_samples(5000)
+    ws = pts - np.asarray(ORIGIN_CM)
+    inside = ((ws >= 0) & (ws < 35)).all(axis=1)
+    assert pts.shape == (5000, 3) and inside.mean() > 0.99
+
+
+def test_run_bench_shape_and_table() -> None:
+    res = run_bench([1000, 3000], loop_samples=300, grid_samples=800, octomap_samples=400,
+                    e2e_samples=0)
+    assert [r["samples"] for r in res["update"]] == [1000, 3000]
+    for r in [*res["update"], res["python_loop"], res["grids"]["first_1mm"]]:
+        assert set(r) == {"name", "samples", "seconds", "samples_per_s", "note"}
+        assert r["seconds"] > 0 and r["samples_per_s"] > 0
+    assert res["ratio_update_over_loop"] > 0
+    assert res["grids"]["ratio_again_1mm_over_5mm"] > 0
+    assert (res["octomap"] is not None) == octomap_available()
+    assert res["end_to_end"] is None
+    table = format_table(res)
+    assert "plain Python loop of eq. 3" in table and "1 mm / 5 mm grid rate" in table
+    assert len(table.splitlines()) >= 10
+    json.dumps(res)  # JSON-ready
+
+
+def test_bench_command_json(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["bench", "--json", "--sizes", "1e3,2000", "--loop-samples", "200",
+                 "--grid-samples", "500", "--octomap-samples", "0", "--e2e-samples", "0"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert [r["samples"] for r in res["update"]] == [1000, 2000]
+    assert res["octomap"] is None and res["end_to_end"] is None
+    assert {"python", "numpy", "cpus"} <= set(res["environment"])
+
+
+def test_bench_command_rejects_bad_sizes(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["bench", "--sizes", "1e6,lots"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "'lots'" in err[0]
+
+
+@pytest.mark.slow
+def test_bench_end_to_end_processes(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["bench", "--sizes", "1000", "--loop-samples", "100", "--grid-samples", "100",
+                 "--octomap-samples", "100", "--e2e-samples", "3000"]) == 0
+    out = capsys.readouterr().out
+    assert "end to end, 3000 samples CSV: graspmap map" in out
+    if octomap_available():
+        assert "pyarrow + OctoMap script" in out
