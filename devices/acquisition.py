@@ -1,0 +1,344 @@
+"""The acquisition thread: reads a source, feeds listeners (the recorder) first, then a bounded queue.
+
+Nothing acquired is dropped: when the queue is full the thread holds batches and reports `queue_full`;
+when the link drops it reports `link_lost`, reconnects with backoff and reports `reconnected`.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from collections.abc import Callable, Iterable, Sequence
+from types import TracebackType
+from typing import Any, Protocol
+
+import numpy as np
+
+from devices.errors import DeviceError, LinkError
+from devices.samples import DeviceEvent, SampleBatch
+
+log = logging.getLogger(__name__)
+
+#: The `kind` of the DeviceEvent the thread puts on the queue when it failed; `.check()` re-raises.
+ERROR_KIND = "error"
+
+
+class Source(Protocol):
+    """The source read contract of docs/DESIGN.md (driver, virtual Liberty, replay)."""
+
+    identity: str
+
+    def open(self) -> None: ...
+    def read(self, timeout_s: float) -> SampleBatch | None: ...
+    def events(self) -> list[DeviceEvent]: ...
+    def close(self) -> None: ...
+
+
+class Listener(Protocol):
+    """Sees every batch, before the queue: `on_batch` is required, `on_event` and `tick` optional."""
+
+    def on_batch(self, batch: SampleBatch) -> None: ...
+
+
+class AcquisitionThread:
+    """Runs `source_factory()` in a named daemon thread and puts its output on `out_queue`.
+
+    Items put: `SampleBatch` and `DeviceEvent` (the source's events, plus the thread's own
+    `link_lost`, `reconnected`, `queue_full`, `end` when a finite source is exhausted, and `error`
+    when the worker failed; `.check()` then re-raises the worker's exception in the consumer).
+    Listeners get every batch (`on_batch`) and event (`on_event`, if they have it) before the queue,
+    so a stalled consumer cannot lose data for them; `tick()` is called on every loop turn.
+    Counters: `batches`, `samples`, `reconnects`, `queue_full` (episodes), `held_max` (most samples
+    held back at once).
+
+    Session time stays continuous across reconnections: a new connection's device clock restarts
+    (the driver counts from its first record), so when its first batch is earlier than the last
+    time seen, every batch of that connection gets `t_s + offset`, offset = last time + the host
+    time the link was down - the new first time. A `time_offset` event (data `offset_s`) says so,
+    before that batch; `redecode_raw` applies the same offset.
+    """
+
+    def __init__(
+        self,
+        source_factory: Callable[[], Source],
+        out_queue: queue.Queue[Any],
+        *,
+        listeners: Iterable[Any] = (),
+        reconnect: bool = True,
+        backoff_s: Sequence[float] = (0.1, 0.2, 0.5, 1.0, 2.0),
+        max_queue_wait_s: float = 0.01,
+        read_timeout_s: float = 0.1,
+        name: str = "graspmap-acquisition",
+    ) -> None:
+        if not backoff_s or any(b < 0 for b in backoff_s):
+            raise ValueError(f"backoff_s is {tuple(backoff_s)!r}, expected non-negative delays")
+        self.source_factory = source_factory
+        self.out_queue = out_queue
+        self.listeners = list(listeners)
+        self.reconnect = reconnect
+        self.backoff_s = tuple(float(b) for b in backoff_s)
+        self.max_queue_wait_s = float(max_queue_wait_s)
+        self.read_timeout_s = float(read_timeout_s)
+        self.error: BaseException | None = None
+        self.identity = ""
+        self.batches = 0
+        self.samples = 0
+        self.reconnects = 0
+        self.queue_full = 0
+        self.held_max = 0
+        self.exhausted = False
+        self._stop = threading.Event()
+        self.done = threading.Event()
+        self._pending: list[SampleBatch | DeviceEvent] = []
+        self._full = False
+        # session clock across reconnections
+        self._t_last: float | None = None
+        self._host_last = 0.0
+        self._offset_s = 0.0
+        self._new_connection = False
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+
+    # --- control
+    def start(self) -> AcquisitionThread:
+        """Start the worker (once)."""
+        self._thread.start()
+        return self
+
+    def stop(self, timeout_s: float = 5.0) -> bool:
+        """Ask the worker to stop and join it; True if it ended within `timeout_s`."""
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(max(0.0, timeout_s))
+        alive = self._thread.is_alive()
+        if alive:
+            log.warning("acquisition thread %s did not stop within %.1f s", self._thread.name, timeout_s)
+        return not alive
+
+    def is_alive(self) -> bool:
+        """True while the worker runs."""
+        return self._thread.is_alive()
+
+    def check(self) -> None:
+        """Re-raise the worker's exception, if it failed."""
+        if self.error is not None:
+            raise self.error
+
+    def undelivered(self) -> list[SampleBatch | DeviceEvent]:
+        """Items the worker still held when it ended (queue full at stop); take them after `stop`."""
+        if self._thread.is_alive():
+            return []
+        items, self._pending = self._pending, []
+        return items
+
+    def __enter__(self) -> AcquisitionThread:
+        return self.start()
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.stop()
+
+    # --- worker
+    def _run(self) -> None:
+        source: Source | None = None
+        try:
+            source = self._open()
+            while not self._stop.is_set():
+                try:
+                    batch = source.read(timeout_s=self.read_timeout_s)
+                    events = source.events()
+                except LinkError as err:
+                    self._drain_events(source)  # what it saw before the drop (frame gaps...)
+                    self._emit(DeviceEvent("link_lost", f"link lost: {err}",
+                                           data={"error": str(err)}))
+                    self._close(source)
+                    source = None
+                    if not self.reconnect:
+                        raise
+                    source = self._reconnect()
+                    if source is None:
+                        break  # stopped while reconnecting
+                    continue
+                for ev in events:
+                    self._emit(ev)
+                if batch is not None and len(batch):
+                    self._deliver(batch)
+                self._tick()
+                self._flush(wait_s=0.0)
+                if getattr(source, "exhausted", False):
+                    self.exhausted = True
+                    self._emit(DeviceEvent("end", "source exhausted",
+                                           data={"samples": self.samples}))
+                    break
+        except BaseException as err:  # stored and re-raised by the consumer's check()
+            self.error = err
+            if source is not None:
+                self._drain_events(source)
+            log.debug("acquisition thread failed", exc_info=True)
+            self._emit(DeviceEvent(ERROR_KIND, f"acquisition failed: {err}",
+                                   data={"type": type(err).__name__}))
+        finally:
+            if source is not None:
+                self._close(source)
+            try:
+                # a finite source's consumer drains the queue, so wait for room unless told to stop
+                self._flush(wait_s=None if self.exhausted else 0.0)
+            finally:
+                if self._pending:
+                    n = sum(len(p) for p in self._pending if isinstance(p, SampleBatch))
+                    log.warning("acquisition stopped with %d item(s) (%d samples) not queued; "
+                                "see AcquisitionThread.undelivered()", len(self._pending), n)
+                self.done.set()
+
+    def _open(self) -> Source:
+        source = self.source_factory()
+        try:
+            source.open()
+        except BaseException:
+            self._close(source)
+            raise
+        self.identity = getattr(source, "identity", "") or ""
+        for ev in source.events():
+            self._emit(ev)
+        return source
+
+    def _reconnect(self) -> Source | None:
+        t0 = time.monotonic()
+        attempt = 0
+        while True:
+            delay = self.backoff_s[min(attempt, len(self.backoff_s) - 1)]
+            if self._stop.wait(delay):
+                return None
+            attempt += 1
+            try:
+                source = self._open()
+            except (LinkError, OSError) as err:
+                log.info("reconnect attempt %d failed: %s", attempt, err)
+                self._flush(wait_s=0.0)
+                continue
+            self.reconnects += 1
+            self._new_connection = True
+            down_s = time.monotonic() - t0
+            self._emit(DeviceEvent("reconnected", f"reconnected after {down_s:.1f} s "
+                                   f"({attempt} attempt(s))",
+                                   data={"attempts": attempt, "down_s": down_s}))
+            return source
+
+    def _drain_events(self, source: Source) -> None:
+        try:
+            events = source.events()
+        except Exception:  # a broken source: its last events are not worth a second failure
+            log.debug("could not drain the events of a failed source", exc_info=True)
+            return
+        for ev in events:
+            try:
+                self._emit(ev)
+            except Exception:
+                log.warning("a listener failed on event %s", ev.kind, exc_info=True)
+
+    @staticmethod
+    def _close(source: Source) -> None:
+        try:
+            source.close()
+        except (DeviceError, OSError) as err:
+            log.info("closing the source failed: %s", err)
+
+    def _deliver(self, batch: SampleBatch) -> None:
+        now = time.monotonic()
+        if self._new_connection:
+            self._new_connection = False
+            offset = 0.0
+            t0 = float(batch.t_s[0])
+            if self._t_last is not None and t0 < self._t_last:
+                offset = self._t_last + max(0.0, now - self._host_last) - t0
+            if offset != self._offset_s:
+                self._offset_s = offset
+                self._emit(DeviceEvent(
+                    "time_offset", f"device clock restarted after reconnection: session time "
+                    f"continues with t_s + {offset:.3f} s", t0 + offset, data={"offset_s": offset}))
+        if self._offset_s:
+            batch = _shift_time(batch, self._offset_s)
+        self._t_last = max(self._t_last if self._t_last is not None else -np.inf,
+                           float(np.max(batch.t_s)))
+        self._host_last = now
+        for listener in self.listeners:
+            listener.on_batch(batch)
+        self.batches += 1
+        self.samples += len(batch)
+        self._pending.append(batch)
+
+    def _emit(self, event: DeviceEvent) -> None:
+        for listener in self.listeners:
+            on_event = getattr(listener, "on_event", None)
+            if on_event is not None:
+                try:
+                    on_event(event)
+                except Exception:
+                    if event.kind != ERROR_KIND:
+                        raise
+                    log.warning("a listener failed on the error event", exc_info=True)
+        self._pending.append(event)
+
+    def _tick(self) -> None:
+        for listener in self.listeners:
+            tick = getattr(listener, "tick", None)
+            if tick is not None:
+                tick()
+
+    def _flush(self, wait_s: float | None) -> None:
+        """Put pending items on the queue in order, merging runs of batches into one.
+
+        wait_s: 0 = do not block beyond `max_queue_wait_s` per item; None = block until all are
+        queued or a stop is requested.
+        """
+        while self._pending:
+            head = self._pending[0]
+            run = 1
+            if isinstance(head, SampleBatch):
+                while run < len(self._pending) and isinstance(self._pending[run], SampleBatch):
+                    run += 1
+                item: SampleBatch | DeviceEvent = SampleBatch.concat(self._pending[:run])  # type: ignore[arg-type]
+            else:
+                item = head
+            try:
+                if self.max_queue_wait_s > 0:
+                    self.out_queue.put(item, timeout=self.max_queue_wait_s)
+                else:
+                    self.out_queue.put_nowait(item)
+            except queue.Full:
+                if run > 1:
+                    self._pending[:run] = [item]  # keep the merge: later flushes stay cheap
+                self._on_full()
+                if wait_s is None and not self._stop.is_set():
+                    self._stop.wait(0.01)
+                    continue
+                return
+            del self._pending[:run]
+            if self._full and not self._pending:
+                self._full = False
+
+    def _on_full(self) -> None:
+        held = sum(len(p) for p in self._pending if isinstance(p, SampleBatch))
+        self.held_max = max(self.held_max, held)
+        if self._full:
+            return
+        self._full = True
+        self.queue_full += 1
+        ev = DeviceEvent("queue_full", f"queue full ({self.out_queue.maxsize} items): holding "
+                         f"{held} sample(s) until the consumer catches up",
+                         data={"held_samples": held, "episodes": self.queue_full})
+        log.warning("%s", ev.message)
+        for listener in self.listeners:
+            on_event = getattr(listener, "on_event", None)
+            if on_event is not None:
+                on_event(ev)
+        self._pending.append(ev)
+
+
+def _shift_time(batch: SampleBatch, offset_s: float) -> SampleBatch:
+    return SampleBatch(
+        t_s=batch.t_s + offset_s, station=batch.station, xyz_cm=batch.xyz_cm, frame=batch.frame,
+        flags=batch.flags, distortion=batch.distortion, stylus=batch.stylus, sync=batch.sync,
+        host_t_s=batch.host_t_s, quat_wxyz=batch.quat_wxyz, euler_deg=batch.euler_deg,
+    )

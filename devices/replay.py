@@ -1,0 +1,275 @@
+"""Replay as a source: a recorded session (or samples CSV) played back at its pace, faster, or at once.
+
+Also `redecode_raw`, which decodes a session's raw.bin again with the protocol decoder, to check
+that samples.csv holds exactly what came off the wire.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+import time
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+
+from devices.errors import ConfigurationError, RecordingError
+from devices.recording import (
+    EVENTS_NAME,
+    RAW_NAME,
+    SESSION_NAME,
+    LoadedSamples,
+    load_samples,
+    read_session,
+)
+from devices.samples import DeviceEvent, SampleBatch
+
+#: The unit's update rate after power-up: the frame-count step of polled records (as the driver).
+DEFAULT_UPDATE_HZ = 240.0
+
+
+class ReplaySource:
+    """A finite source (docs/DESIGN.md read contract) over a recording.
+
+    speed: 1.0 = recorded pace (by `t_s`), K = K times faster, `math.inf` = as fast as possible.
+    batch_size: most samples one `read` returns (at any speed, so a slow consumer gets bounded
+    batches). Samples come out in file order; pacing follows the running maximum of `t_s`, so a
+    time that goes backwards never reorders anything. `host_t_s` is the host time of delivery.
+    """
+
+    def __init__(self, path: str | Path, *, speed: float = 1.0, batch_size: int = 4096) -> None:
+        speed = float(speed)
+        if not (speed > 0):
+            raise ConfigurationError(f"replay speed is {speed!r}, expected a number > 0 or inf (max)")
+        if batch_size < 1:
+            raise ConfigurationError(f"replay batch_size is {batch_size!r}, expected >= 1")
+        self.path = Path(path)
+        self.speed = speed
+        self.batch_size = int(batch_size)
+        self.identity = f"replay of {self.path}"
+        self.exhausted = False
+        self.loaded: LoadedSamples | None = None
+        self._batch = SampleBatch.empty()
+        self._due = np.empty(0)
+        self._i = 0
+        self._t0_host: float | None = None
+        self._events: list[DeviceEvent] = []
+        self._closed = threading.Event()
+
+    def open(self) -> None:
+        """Load the recording (raises RecordingError for bad input)."""
+        self.loaded = load_samples(self.path)
+        self._batch = self.loaded.batch
+        t = self._batch.t_s
+        self._due = np.maximum.accumulate(t) - t[0] if len(t) else np.empty(0)
+        self._i = 0
+        self.exhausted = False
+        self._closed.clear()
+        pace = "as fast as possible" if math.isinf(self.speed) else f"at {self.speed:g}x"
+        self._events.append(DeviceEvent("connected", f"replaying {self.loaded.path} {pace}",
+                                        data={"rows": len(self._batch), "speed": self.speed}))
+        self._events.append(DeviceEvent("identity", self.identity))
+        for w in self.loaded.warnings:
+            self._events.append(DeviceEvent("warning", w))
+
+    @property
+    def total(self) -> int:
+        """Samples in the recording."""
+        return len(self._batch)
+
+    @property
+    def position(self) -> int:
+        """Samples delivered so far."""
+        return self._i
+
+    def read(self, timeout_s: float) -> SampleBatch | None:
+        """The samples now due (at most `batch_size`), waiting up to `timeout_s`; None if none."""
+        if self.loaded is None:
+            raise RecordingError(f"replay of {self.path} is not open, expected open() first")
+        n = len(self._batch)
+        if self._i >= n:
+            self.exhausted = True
+            return None
+        now = time.monotonic()
+        if self._t0_host is None:
+            self._t0_host = now
+        if math.isinf(self.speed):
+            end = min(n, self._i + self.batch_size)
+        else:
+            due_next = self._t0_host + self._due[self._i] / self.speed
+            if due_next > now:
+                wait = min(due_next - now, max(0.0, timeout_s))
+                if self._closed.wait(wait):
+                    return None
+                now = time.monotonic()
+                if due_next > now:
+                    return None
+            elapsed = (now - self._t0_host) * self.speed
+            end = int(np.searchsorted(self._due, elapsed, side="right"))
+            end = max(self._i + 1, min(end, self._i + self.batch_size, n))
+        out = self._batch.select(slice(self._i, end))  # type: ignore[arg-type]
+        out = _with_host_time(out, time.monotonic())
+        self._i = end
+        if self._i >= n:
+            self.exhausted = True
+        return out
+
+    def events(self) -> list[DeviceEvent]:
+        """Events since the last call (connected, identity, loader warnings)."""
+        out, self._events = self._events, []
+        return out
+
+    def close(self) -> None:
+        """Stop waiting; the source can be opened again from the start."""
+        self._closed.set()
+        self._t0_host = None
+
+    def __enter__(self) -> ReplaySource:
+        self.open()
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+
+def _with_host_time(batch: SampleBatch, host_t_s: float) -> SampleBatch:
+    return SampleBatch(
+        t_s=batch.t_s, station=batch.station, xyz_cm=batch.xyz_cm, frame=batch.frame,
+        flags=batch.flags, distortion=batch.distortion, stylus=batch.stylus, sync=batch.sync,
+        host_t_s=np.full(len(batch), host_t_s), quat_wxyz=batch.quat_wxyz, euler_deg=batch.euler_deg,
+    )
+
+
+def records_to_batch(records: list[Any], *, rate_hz: float | None = None) -> SampleBatch:
+    """Data records (protocol `LibertyRecord`) of one connection as a SampleBatch, host times NaN.
+
+    t_s, as the driver computes it: seconds since the first record, from the timestamp item (ms,
+    32-bit wrap undone) when present, else from the frame count / `rate_hz` (wrap undone), else NaN.
+    Positions are in the unit's length unit (cm after `U1`).
+    """
+    n = len(records)
+    if n == 0:
+        return SampleBatch.empty()
+
+    def opt(name: str) -> np.ndarray | None:
+        vals = [getattr(r, name) for r in records]
+        if all(v is None for v in vals):
+            return None
+        return np.array([-1 if v is None else v for v in vals], dtype=np.int64)
+
+    def unwrap(a: np.ndarray) -> np.ndarray:
+        wraps = np.concatenate(([0], np.cumsum(np.diff(a) < -(1 << 31))))
+        return a + wraps * (1 << 32)
+
+    def pos(r: Any) -> Any:
+        if r.position is not None:
+            return r.position
+        return r.position_ext if r.position_ext is not None else (np.nan,) * 3
+
+    xyz = np.array([pos(r) for r in records], dtype=np.float64)
+    ts = opt("timestamp_ms")
+    frame = opt("frame")
+    if ts is not None:
+        t = unwrap(ts)
+        t_s = (t - t[0]) / 1000.0
+    elif frame is not None and rate_hz:
+        f = unwrap(frame)
+        t_s = (f - f[0]) / float(rate_hz)
+    else:
+        t_s = np.full(n, np.nan)
+    quat = None
+    if any(r.quaternion is not None for r in records):
+        quat = np.array([r.quaternion if r.quaternion is not None else (np.nan,) * 4
+                         for r in records], dtype=np.float64)
+    return SampleBatch.from_arrays(
+        t_s, np.array([r.station for r in records], dtype=np.int64), xyz,
+        frame=frame, flags=np.array([r.error & 0xFF for r in records], dtype=np.uint8),
+        distortion=opt("distortion"), stylus=opt("stylus"), sync=opt("sync"),
+        host_t_s=np.full(n, np.nan), quat_wxyz=quat,
+    )
+
+
+def _acquisition_segments(session_dir: Path, raw_len: int) -> list[tuple[int, int, float]]:
+    """(start, end, time offset) of each stretch of raw.bin read while acquiring: from each
+    `configured` event to the next `link_lost` (or the next `configured`, or the end), with the
+    session-time offset the acquisition thread applied to that connection (`time_offset` events).
+    Without events: the whole file, offset 0."""
+    path = session_dir / EVENTS_NAME
+    marks: list[tuple[str, int, float]] = []
+    if path.is_file():
+        for line in path.read_text(encoding="utf-8", errors="replace").splitlines():
+            try:
+                ev = json.loads(line)
+            except json.JSONDecodeError:
+                continue  # a partial last line of a killed session
+            off = ev.get("raw_offset")
+            kind = ev.get("kind")
+            if isinstance(off, int) and kind in ("configured", "link_lost", "time_offset"):
+                marks.append((kind, off, float((ev.get("data") or {}).get("offset_s", 0.0))))
+    segments: list[tuple[int, int, float]] = []
+    offset = 0.0
+    for kind, off, value in marks:
+        if kind == "configured":
+            if segments and segments[-1][1] < 0:
+                segments[-1] = (segments[-1][0], off, segments[-1][2])
+            segments.append((off, -1, offset))
+        elif kind == "link_lost" and segments and segments[-1][1] < 0:
+            segments[-1] = (segments[-1][0], off, segments[-1][2])
+        elif kind == "time_offset":
+            offset = value
+            if segments:
+                segments[-1] = (segments[-1][0], segments[-1][1], offset)
+    if not segments:
+        return [(0, raw_len, 0.0)]
+    return [(a, raw_len if b < 0 else b, o) for a, b, o in segments]
+
+
+def redecode_raw(session_dir: str | Path) -> SampleBatch:
+    """Decode a session's raw.bin again with the settings in its session.toml ([session.decoder]).
+
+    raw.bin is cut into the stretches read while acquiring (events.jsonl marks where each
+    connection's setup ended and where a link was lost); each is decoded with a fresh decoder,
+    as the driver does after every (re)connection. Returns the data records of the configured
+    stations in stream order as a SampleBatch (`records_to_batch` times; host times NaN).
+    """
+    from devices import protocol  # late: replay of CSV files must not need the codec
+
+    d = Path(session_dir)
+    data = read_session(d)
+    dec = data.get("session", {}).get("decoder") or {}
+    items = dec.get("items")
+    fmt = str(dec.get("format", "binary"))
+    if not items:
+        raise RecordingError(f"{d / SESSION_NAME} has no [session.decoder] items, expected the "
+                             f"output list raw.bin was recorded with")
+    stations = {int(s) for s in dec.get("stations", ())}
+    rate = dec.get("rate_hz") or data.get("config", {}).get("continuous_hz") or DEFAULT_UPDATE_HZ
+    try:
+        raw = (d / RAW_NAME).read_bytes()
+    except OSError as err:
+        raise RecordingError(f"cannot read {d / RAW_NAME}: {err}") from err
+    batches = []
+    segments = _acquisition_segments(d, len(raw))
+    marked = segments != [(0, len(raw), 0.0)]
+    for a, b, offset_s in segments:
+        decoder = protocol.LibertyDecoder([int(i) for i in items], fmt)
+        records = []
+        # no flush at the end: bytes still pending when a link drops never became samples
+        for x in decoder.feed(raw[a:b]):
+            if isinstance(x, protocol.Banner) and marked:
+                break  # the unit restarted while acquiring: the driver drops the link here
+            if isinstance(x, protocol.LibertyRecord) and (not stations or x.station in stations):
+                records.append(x)
+        batch = records_to_batch(records, rate_hz=float(rate))
+        if offset_s:
+            batch = SampleBatch(
+                t_s=batch.t_s + offset_s, station=batch.station, xyz_cm=batch.xyz_cm,
+                frame=batch.frame, flags=batch.flags, distortion=batch.distortion,
+                stylus=batch.stylus, sync=batch.sync, host_t_s=batch.host_t_s,
+                quat_wxyz=batch.quat_wxyz, euler_deg=batch.euler_deg)
+        batches.append(batch)
+    return SampleBatch.concat(batches)

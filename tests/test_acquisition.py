@@ -1,0 +1,306 @@
+"""Tests of the acquisition thread: ordering, queue-full accounting, errors, stop, link loss.
+
+Sources are real: ReplaySource over a real CSV, the driver against the virtual Liberty over TCP
+when those exist, and a small counting source for fault injection (link drops, crashes).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import queue
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from devices.acquisition import ERROR_KIND, AcquisitionThread
+from devices.errors import LinkError, ProtocolError
+from devices.recording import SessionRecorder, load_samples
+from devices.replay import ReplaySource
+from devices.samples import DeviceEvent, SampleBatch
+
+
+class CountingSource:
+    """Finite source of samples numbered 0..n-1 (t_s = index), `per_read` a read.
+
+    drop_at: sample indices at which a read raises LinkError (once each, across reconnections).
+    crash_at: index at which a read raises ProtocolError.
+    """
+
+    def __init__(self, state: dict[str, Any], n: int, per_read: int = 7) -> None:
+        self.state, self.n, self.per_read = state, n, per_read
+        self.identity = "counting"
+        self.exhausted = False
+        self._events: list[DeviceEvent] = []
+
+    def open(self) -> None:
+        self.state["opens"] += 1
+        if self.state["opens"] in self.state.get("refuse_opens", ()):
+            raise LinkError("connection refused")
+        self._events.append(DeviceEvent("connected", "counting source open"))
+
+    def read(self, timeout_s: float) -> SampleBatch | None:
+        i = self.state["next"]
+        if i >= self.n:
+            self.exhausted = True
+            return None
+        if i in self.state.get("drop_at", set()):
+            self.state["drop_at"].discard(i)
+            raise LinkError("connection reset by peer")
+        if i == self.state.get("crash_at"):
+            raise ProtocolError("decoder exploded")
+        j = min(self.n, i + self.per_read)
+        self.state["next"] = j
+        idx = np.arange(i, j)
+        return SampleBatch.from_arrays(idx.astype(float), idx % 3 + 1,
+                                       np.stack([idx, -idx, 2 * idx], axis=1).astype(float))
+
+    def events(self) -> list[DeviceEvent]:
+        out, self._events = self._events, []
+        return out
+
+    def close(self) -> None:
+        self.state["closes"] += 1
+
+
+def counting(n: int, **state: Any) -> tuple[dict[str, Any], Any]:
+    st: dict[str, Any] = {"next": 0, "opens": 0, "closes": 0, **state}
+    return st, lambda: CountingSource(st, n)
+
+
+def drain_until_end(q: queue.Queue[Any], deadline_s: float = 10.0,
+                    end_kinds: tuple[str, ...] = ("end", ERROR_KIND)) -> list[Any]:
+    """Every item up to and including the first event of `end_kinds`."""
+    items: list[Any] = []
+    deadline = time.monotonic() + deadline_s
+    while True:
+        left = deadline - time.monotonic()
+        assert left > 0, f"no end event within {deadline_s} s; got {len(items)} items"
+        try:
+            item = q.get(timeout=left)
+        except queue.Empty:
+            continue
+        items.append(item)
+        if isinstance(item, DeviceEvent) and item.kind in end_kinds:
+            return items
+
+
+def samples_of(items: list[Any]) -> SampleBatch:
+    return SampleBatch.concat([i for i in items if isinstance(i, SampleBatch)])
+
+
+def kinds(items: list[Any]) -> list[str]:
+    return [i.kind for i in items if isinstance(i, DeviceEvent)]
+
+
+class Collector:
+    def __init__(self) -> None:
+        self.batches: list[SampleBatch] = []
+        self.events: list[DeviceEvent] = []
+
+    def on_batch(self, batch: SampleBatch) -> None:
+        self.batches.append(batch)
+
+    def on_event(self, event: DeviceEvent) -> None:
+        self.events.append(event)
+
+
+# ---------------------------------------------------------------------------------------- tests
+
+def test_replay_through_the_thread_keeps_every_sample_in_order(tmp_path: Path) -> None:
+    n = 5000
+    rows = "".join(f"{i / 240:.6f},{i % 3 + 1},{i}.5,{-i}.25,1.0\n" for i in range(n))
+    (tmp_path / "run.csv").write_text("time_s,sensor,x_cm,y_cm,z_cm\n" + rows)
+    q: queue.Queue[Any] = queue.Queue(maxsize=100)
+    col = Collector()
+    with AcquisitionThread(lambda: ReplaySource(tmp_path / "run.csv", speed=math.inf,
+                                                batch_size=64), q, listeners=[col]) as acq:
+        items = drain_until_end(q)
+    assert acq.error is None and acq.exhausted
+    got = samples_of(items)
+    expected = load_samples(tmp_path / "run.csv").batch
+    np.testing.assert_array_equal(got.t_s, expected.t_s)
+    np.testing.assert_array_equal(got.xyz_cm, expected.xyz_cm)
+    assert (acq.samples, len(SampleBatch.concat(col.batches))) == (n, n)
+    assert kinds(items)[:2] == ["connected", "identity"] and kinds(items)[-1] == "end"
+    assert acq.done.is_set()
+
+
+def test_queue_full_is_counted_reported_and_loses_nothing() -> None:
+    _st, factory = counting(2000)
+    q: queue.Queue[Any] = queue.Queue(maxsize=3)
+    col = Collector()
+    acq = AcquisitionThread(factory, q, listeners=[col], max_queue_wait_s=0.0).start()
+    # the consumer stalls: the listener (recorder) still gets everything, at once
+    deadline = time.monotonic() + 10
+    while sum(len(b) for b in col.batches) < 2000:
+        assert time.monotonic() < deadline, "listener did not see every sample"
+        time.sleep(0.005)
+    assert acq.queue_full >= 1
+    items = drain_until_end(q)
+    acq.stop()
+    got = samples_of(items)
+    np.testing.assert_array_equal(got.t_s, np.arange(2000.0))  # all, once, in order
+    full = [i for i in items if isinstance(i, DeviceEvent) and i.kind == "queue_full"]
+    assert full and "holding" in full[0].message
+    assert any(e.kind == "queue_full" for e in col.events)
+    assert acq.held_max > 0 and acq.undelivered() == []
+
+
+def test_exception_in_the_worker_reaches_the_consumer() -> None:
+    st, factory = counting(1000, crash_at=350)
+    q: queue.Queue[Any] = queue.Queue()
+    acq = AcquisitionThread(factory, q).start()
+    items = drain_until_end(q)
+    assert acq.done.wait(5)
+    assert kinds(items)[-1] == ERROR_KIND and "decoder exploded" in items[-1].message
+    assert isinstance(acq.error, ProtocolError)
+    with pytest.raises(ProtocolError, match="decoder exploded"):
+        acq.check()
+    assert len(samples_of(items)) == 350  # what came before the failure is delivered
+    assert st["closes"] == st["opens"] == 1
+
+
+def test_listener_failure_is_an_error_too(tmp_path: Path) -> None:
+    _st, factory = counting(100)
+    rec = SessionRecorder(tmp_path / "s", config_toml="[config]\n")
+    rec.close()  # writing to a closed recorder raises RecordingError
+    q: queue.Queue[Any] = queue.Queue()
+    acq = AcquisitionThread(factory, q, listeners=[rec]).start()
+    assert acq.done.wait(5)
+    with pytest.raises(Exception, match="closed"):
+        acq.check()
+
+
+def test_link_loss_reconnects_and_keeps_samples() -> None:
+    st, factory = counting(3000, drop_at={700, 2100}, refuse_opens={2, 3})
+    q: queue.Queue[Any] = queue.Queue()
+    col = Collector()
+    acq = AcquisitionThread(factory, q, listeners=[col], backoff_s=(0.01, 0.02)).start()
+    items = drain_until_end(q)
+    acq.stop()
+    k = kinds(items)
+    assert k.count("link_lost") == 2 and k.count("reconnected") == 2
+    assert k.index("link_lost") < k.index("reconnected")
+    first = next(i for i in items if isinstance(i, DeviceEvent) and i.kind == "reconnected")
+    assert first.data["attempts"] == 3  # two refused opens, then success
+    np.testing.assert_array_equal(samples_of(items).t_s, np.arange(3000.0))
+    assert acq.reconnects == 2 and st["opens"] == 5
+    assert [e.kind for e in col.events].count("link_lost") == 2
+
+
+def test_no_reconnect_means_link_error_reaches_the_consumer() -> None:
+    _st, factory = counting(3000, drop_at={70})
+    q: queue.Queue[Any] = queue.Queue()
+    acq = AcquisitionThread(factory, q, reconnect=False).start()
+    items = drain_until_end(q)
+    assert kinds(items)[-2:] == ["link_lost", ERROR_KIND]
+    assert acq.done.wait(5)
+    with pytest.raises(LinkError):
+        acq.check()
+    assert len(samples_of(items)) == 70
+
+
+def test_stop_while_reconnecting_is_prompt() -> None:
+    st, factory = counting(10**9, drop_at={14}, refuse_opens=set(range(2, 10**6)))
+    q: queue.Queue[Any] = queue.Queue()
+    acq = AcquisitionThread(factory, q, backoff_s=(0.05,)).start()
+    deadline = time.monotonic() + 5
+    while st["opens"] < 4:
+        assert time.monotonic() < deadline
+        time.sleep(0.01)
+    t0 = time.monotonic()
+    assert acq.stop(timeout_s=2.0)
+    assert time.monotonic() - t0 < 1.0
+    assert acq.error is None and not acq.is_alive()
+
+
+def test_stop_of_an_endless_source_joins_within_the_deadline() -> None:
+    class Silent(CountingSource):
+        def read(self, timeout_s: float) -> SampleBatch | None:
+            self.state["reads"] += 1
+            time.sleep(timeout_s)  # a blocking read that times out, like a quiet serial port
+            return None
+
+    st: dict[str, Any] = {"next": 0, "opens": 0, "closes": 0, "reads": 0}
+    q: queue.Queue[Any] = queue.Queue()
+    acq = AcquisitionThread(lambda: Silent(st, 10), q, read_timeout_s=0.05,
+                            name="test-acq").start()
+    assert acq._thread.name == "test-acq" and acq._thread.daemon
+    deadline = time.monotonic() + 5
+    while st["reads"] < 2:
+        assert time.monotonic() < deadline
+        time.sleep(0.01)
+    t0 = time.monotonic()
+    assert acq.stop(timeout_s=2.0)
+    assert time.monotonic() - t0 < 0.5  # one read timeout, not the stop timeout
+    assert st["closes"] == 1 and threading.active_count() >= 1
+
+
+def test_failing_first_open_is_an_error_not_a_retry_loop() -> None:
+    _st, factory = counting(10, refuse_opens={1})
+    q: queue.Queue[Any] = queue.Queue()
+    acq = AcquisitionThread(factory, q).start()
+    items = drain_until_end(q)
+    assert kinds(items) == [ERROR_KIND]
+    with pytest.raises(LinkError, match="refused"):
+        acq.check()
+
+
+# ------------------------------------------------- the real driver against the virtual Liberty
+
+def test_live_session_with_link_drops_records_and_queues_everything(tmp_path: Path) -> None:
+    """Driver over TCP, the server dropping each connection after 0.7 s: the thread reconnects,
+    every sample reaches both the recorder and the queue, and raw.bin decodes to samples.csv."""
+    server = pytest.importorskip("devices.virtual.server")
+    from devices.driver import LibertyDriver
+    from devices.replay import redecode_raw
+    from devices.virtual.device import Faults
+
+    q: queue.Queue[Any] = queue.Queue(maxsize=50)
+    items: list[Any] = []
+    with server.VirtualLibertyServer(faults=Faults(drop_after_s=0.7), seed=3) as srv:
+        rec = SessionRecorder(tmp_path / "s", config_toml="[config]\ncontinuous_hz = 120\n")
+
+        def factory() -> LibertyDriver:
+            return LibertyDriver(srv.url, continuous_hz=120, raw_sink=rec.on_raw,
+                                 settle_s=0.05, command_gap_s=0.01, timeout_s=0.5)
+
+        acq = AcquisitionThread(factory, q, listeners=[rec], backoff_s=(0.05, 0.1)).start()
+        deadline = time.monotonic() + 20
+        while acq.reconnects < 2 or acq.samples < 3 * 60 * 3:
+            assert time.monotonic() < deadline, f"only {acq.reconnects} reconnects, {acq.samples} samples"
+            acq.check()
+            with contextlib.suppress(queue.Empty):
+                items.append(q.get(timeout=0.1))
+        assert acq.stop(5.0)
+        while not q.empty():
+            items.append(q.get_nowait())
+        items += acq.undelivered()
+        rec.close()
+    acq.check()
+    k = kinds(items)
+    assert k.count("link_lost") >= 2 and k.count("reconnected") >= 2
+    assert "LIBERTY" in acq.identity
+    got = samples_of(items)
+    # what the consumer got == what was recorded, bit for bit, and nothing was lost on a drop
+    recorded = load_samples(tmp_path / "s").batch
+    np.testing.assert_array_equal(got.xyz_cm, recorded.xyz_cm)
+    np.testing.assert_array_equal(got.frame, recorded.frame)
+    lost = [i for i, x in enumerate(items) if isinstance(x, DeviceEvent) and x.kind == "link_lost"]
+    before_drop = len(samples_of(items[: lost[0]]))
+    assert before_drop > 0
+    after = samples_of(items[lost[1]:])
+    assert len(after) > 0  # the session went on after the second reconnection
+    # each connection's device clock restarts; the session clock does not go back
+    assert k.count("time_offset") >= 2
+    assert np.all(np.diff(recorded.t_s) >= 0)
+    assert recorded.t_s[-1] > 3 * 0.7 * 0.5
+    # re-decoding raw.bin gives the samples of samples.csv
+    again = redecode_raw(tmp_path / "s")
+    for name in ("t_s", "station", "xyz_cm", "frame", "flags", "distortion"):
+        np.testing.assert_array_equal(getattr(again, name), getattr(recorded, name), err_msg=name)
