@@ -8,12 +8,15 @@ import os
 import tempfile
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from mapping.errors import MappingError
 from mapping.grid import ProbabilisticMap, UpdateStats
+
+if TYPE_CHECKING:
+    from mapping.shape import ShapeReport
 
 
 def _history_arrays(history: Iterable[Any]) -> dict[str, np.ndarray]:
@@ -31,9 +34,13 @@ def _history_arrays(history: Iterable[Any]) -> dict[str, np.ndarray]:
 
 
 def export_arrays(pmap: ProbabilisticMap, *, samples_used: int | None = None,
-                  threshold: float | None = None) -> dict[str, np.ndarray]:
-    """The issue-2 npz arrays of `pmap` (centroid in the workspace frame, NaN when none occupied)."""
+                  threshold: float | None = None, shape: ShapeReport | None = None
+                  ) -> dict[str, np.ndarray]:
+    """The issue-2 npz arrays of `pmap` (centroid in the workspace frame, NaN when none occupied),
+    with the measured size and shape of issue 6 (`mapping.shape.measure`, computed when not given).
+    """
     from mapping import spherical  # scipy.ndimage: imported only when exporting
+    from mapping.shape import measure
 
     spec = pmap.spec
     thr = pmap.threshold if threshold is None else float(threshold)
@@ -53,26 +60,31 @@ def export_arrays(pmap: ProbabilisticMap, *, samples_used: int | None = None,
         "shell_radius_cm": radius,
         "theta": theta,
         "phi": phi,
+        # size and shape in the workspace frame (see mapping.shape.ShapeReport.to_npz_fields)
+        **(measure(pmap) if shape is None else shape).to_npz_fields(),
     }
 
 
 def export_npz(path: str | Path, pmap: ProbabilisticMap, *, samples_used: int | None = None,
                extra: Mapping[str, Any] | None = None,
                centroid_history: Iterable[Any] | None = None,
-               threshold: float | None = None) -> Path:
+               threshold: float | None = None, shape: ShapeReport | None = None) -> Path:
     """Write the map to `path` (.npz) atomically and return the path.
 
     Arrays: probability (n, n, n) float64 ([i, j, k] = the cell centred at origin + (i+0.5, j+0.5,
     k+0.5) * cell, tracker frame), origin_cm (3,), cell_cm (), side_cm (), threshold (),
     centroid_cm (3,) workspace frame (NaN when nothing is occupied), samples_used (),
     occupied_count (), occupied_ijk (M, 3), shell_radius_cm (n_theta, n_phi), theta (n_theta,),
-    phi (n_phi,) (conventions in mapping.spherical); centroid_history_cm (K, 3) workspace frame
+    phi (n_phi,) (conventions in mapping.spherical); the shape fields of
+    `ShapeReport.to_npz_fields` (extent_cm (3,) largest first, principal_axes (3, 3) one unit axis
+    per row, removed_cells (), superquadric (11,), height_cm, max_diameter_cm, volume_cm3,
+    primitive, shape_centroid_cm); centroid_history_cm (K, 3) workspace frame
     (and centroid_history_t_s (K,)) when a history is given, as `centroid_history` (entries
     (update, t_s, centroid) or centroids) or as `extra["centroid_history_cm"]`. Other `extra` items
     are stored as they are.
     """
     out = Path(path)
-    arrays = export_arrays(pmap, samples_used=samples_used, threshold=threshold)
+    arrays = export_arrays(pmap, samples_used=samples_used, threshold=threshold, shape=shape)
     if centroid_history is not None:
         arrays.update(_history_arrays(centroid_history))
     for key, value in (extra or {}).items():

@@ -154,11 +154,15 @@ def run(args: argparse.Namespace) -> int:
     lines = summary_lines(pmap, samples_read=loaded.rows,
                           skipped_nonfinite=loaded.skipped_nonfinite,
                           dropped=prepared.dropped, mapped=totals)
+    from mapping.shape import measure
+
+    shape = measure(pmap)
+    lines += shape.summary_lines()
     others = len(loaded.batch) - len(prepared.fingers)
     if others:
         lines.insert(1, f"samples of other stations (not fingers): {others}")
     if args.export is not None:
-        export_npz(args.export, pmap, samples_used=totals.used,
+        export_npz(args.export, pmap, samples_used=totals.used, shape=shape,
                    extra={"centroid_history_cm": history, "centroid_history_t_s": history_t,
                           "sensor_model": cfg.sensor_model, "sigma_cm": cfg.sigma_cm})
         lines.append(f"wrote {args.export}")
