@@ -1,0 +1,689 @@
+"""Serial driver for a Polhemus Liberty over any pyserial URL (a port, socket://, rfc2217://...).
+
+Brings the unit to a known state, configures binary centimetre output, then acquires by polling
+or continuously and hands out `SampleBatch`es per the source read contract (docs/driver.md).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from types import TracebackType
+
+import numpy as np
+import serial
+
+from devices.errors import ConfigurationError, DeviceError, LinkError
+from devices.protocol import (
+    POLL,
+    WHOAMI,
+    Banner,
+    LibertyDecoder,
+    LibertyRecord,
+    Reply,
+    StationMap,
+    TextLine,
+    describe_error,
+    encode_command,
+    is_liberty_identity,
+    parse_station_map,
+    record_size,
+)
+from devices.samples import DeviceEvent, SampleBatch
+
+log = logging.getLogger(__name__)
+
+#: URL schemes without a baud rate: the byte-rate check is skipped for them.
+NO_BAUD_SCHEMES = frozenset({"socket", "loop", "virtual"})
+CONTINUOUS_RATES = {120: 3, 240: 4}  # R3 / R4
+DEFAULT_UPDATE_HZ = 240.0  # the unit's rate after power-up (frame count step in polled mode)
+_U32 = 1 << 32
+
+
+# --------------------------------------------------------------------------- link budget
+
+@dataclass(frozen=True)
+class LinkBudget:
+    """Byte rate of a configuration against what the link carries.
+
+    capacity_bytes_per_s is None for links without a baud rate (network URLs).
+    """
+
+    record_bytes: int
+    stations: int
+    records_hz: float
+    baud: int | None
+    bytes_per_s: float
+    capacity_bytes_per_s: float | None
+
+    @property
+    def fits(self) -> bool:
+        """True when the link carries it (always for links without a baud rate)."""
+        return self.capacity_bytes_per_s is None or self.bytes_per_s <= self.capacity_bytes_per_s
+
+    @property
+    def utilisation(self) -> float | None:
+        """bytes_per_s / capacity, or None without a baud rate."""
+        if self.capacity_bytes_per_s is None:
+            return None
+        return self.bytes_per_s / self.capacity_bytes_per_s
+
+    def describe(self) -> str:
+        """One line with the numbers."""
+        head = (f"{self.stations} station(s) x {self.records_hz:g} Hz x {self.record_bytes} B "
+                f"= {self.bytes_per_s:,.0f} B/s")
+        if self.capacity_bytes_per_s is None:
+            return head + " (no baud rate on this link: check skipped)"
+        return (head + f" against {self.capacity_bytes_per_s:,.0f} B/s at {self.baud} baud "
+                f"({100 * (self.utilisation or 0):.0f} %)")
+
+
+def url_has_baud(url: str) -> bool:
+    """False for network/in-process URLs (socket://, loop://, virtual://), True otherwise."""
+    if "://" not in url:
+        return True
+    return url.split("://", 1)[0].lower() not in NO_BAUD_SCHEMES
+
+
+def link_budget(items: Sequence[int], stations: int, records_hz: float,
+                baud: int | None) -> LinkBudget:
+    """Binary byte rate of `stations` records per cycle at `records_hz` cycles per second.
+
+    With 8N1 framing a byte costs 10 bits on the wire, so the link carries baud / 10 bytes/s.
+    """
+    size = record_size(items)
+    return LinkBudget(size, stations, float(records_hz), baud, size * stations * records_hz,
+                      None if baud is None else baud / 10.0)
+
+
+def output_items(orientation: bool = False, contact: str | None = None,
+                 timestamp: bool = True, distortion: bool = True) -> tuple[int, ...]:
+    """The output list the driver asks for: position 2, [quaternion 7], [timestamp 8], frame 9,
+    [stylus 10], [distortion 11], [sync 12], then CR LF 1 (a cheap end-of-record check)."""
+    items = [2]
+    if orientation:
+        items.append(7)
+    if timestamp:
+        items.append(8)
+    items.append(9)
+    if contact == "stylus":
+        items.append(10)
+    if distortion:
+        items.append(11)
+    if contact == "sync":
+        items.append(12)
+    items.append(1)
+    return tuple(items)
+
+
+# --------------------------------------------------------------------------- driver
+
+class LibertyDriver:
+    """A Liberty on `url`, as a source: `open()`, `read(timeout_s)`, `events()`, `close()`.
+
+    stations: the stations to activate (1-16). rate_hz: polling rate when `continuous_hz` is None;
+    continuous_hz: 120 or 240 for continuous output. orientation adds the quaternion (item 7);
+    contact "stylus" adds item 10, "sync" item 12. hemisphere: zenith vector for `H*`.
+    raw_sink: called with every chunk of bytes read from the port (for raw.bin).
+    timeout_s: port timeout and the wait for each query answer.
+    settle_s: the wait after the first `P` of the recovery; command_gap_s: the pause after each
+    set command (where error replies are collected). stall_s: no byte for this long while
+    acquiring is a lost link.
+    """
+
+    def __init__(
+        self,
+        url: str,
+        *,
+        stations: Sequence[int] = (1, 2, 3),
+        baud: int = 115200,
+        rate_hz: float = 15.0,
+        continuous_hz: int | None = None,
+        orientation: bool = False,
+        contact: str | None = None,
+        hemisphere: Sequence[float] = (0.0, 0.0, -1.0),
+        raw_sink: Callable[[bytes], None] | None = None,
+        timeout_s: float = 1.0,
+        settle_s: float = 0.5,
+        command_gap_s: float = 0.05,
+        stall_s: float = 5.0,
+    ) -> None:
+        self.url = url
+        self.stations = tuple(sorted({int(s) for s in stations}))
+        if not self.stations or any(not 1 <= s <= 16 for s in self.stations):
+            raise ConfigurationError(f"stations {tuple(stations)!r}: expected numbers 1-16")
+        if continuous_hz is not None and continuous_hz not in CONTINUOUS_RATES:
+            raise ConfigurationError(
+                f"continuous_hz {continuous_hz!r}: the Liberty streams at 120 or 240 Hz only")
+        if not isinstance(baud, int) or isinstance(baud, bool) or baud <= 0:
+            raise ConfigurationError(f"baud {baud!r}: expected a positive integer such as 115200")
+        if continuous_hz is None and not (isinstance(rate_hz, int | float)
+                                          and math.isfinite(rate_hz) and 0 < rate_hz <= 240):
+            raise ConfigurationError(f"rate_hz {rate_hz!r}: expected a polling rate in (0, 240]")
+        if contact not in (None, "stylus", "sync"):
+            raise ConfigurationError(f"contact {contact!r}: expected None, 'stylus' or 'sync'")
+        zenith = tuple(float(v) for v in hemisphere)
+        if len(zenith) != 3 or not all(math.isfinite(v) for v in zenith):
+            raise ConfigurationError(f"hemisphere {hemisphere!r}: expected 3 finite numbers")
+        self.baud = int(baud)
+        self.rate_hz = float(rate_hz)
+        self.continuous_hz = continuous_hz
+        self.orientation = orientation
+        self.contact = contact
+        self.hemisphere = zenith
+        self.raw_sink = raw_sink
+        self.timeout_s = float(timeout_s)
+        self.settle_s = float(settle_s)
+        self.command_gap_s = float(command_gap_s)
+        self.stall_s = float(stall_s)
+        self.identity = ""
+        self.station_map: StationMap | None = None
+        self.items, self.budget, self._dropped_items = self._plan_output()
+        # counters (read by tests and the acquisition thread's report)
+        self.records = 0
+        self.missed_frames = 0
+        self.flag_counts: Counter[int] = Counter()
+        self.foreign_records = 0
+        self._ser: serial.SerialBase | None = None
+        self._link_error: LinkError | None = None
+        self._cycle_bytes = record_size(self.items) * len(self.stations)
+        self._events: list[DeviceEvent] = []
+        self._lock = threading.Lock()
+        self._reset_stream_state()
+
+    # ------------------------------------------------------------------ planning
+    @property
+    def records_hz(self) -> float:
+        """Record cycles per second: the continuous rate, else the polling rate."""
+        return float(self.continuous_hz) if self.continuous_hz else self.rate_hz
+
+    def _plan_output(self) -> tuple[tuple[int, ...], LinkBudget, tuple[int, ...]]:
+        """Pick the output list; drop distortion, then timestamp, if the link is too slow."""
+        baud = self.baud if url_has_baud(self.url) else None
+        tries = [((True, True), ()), ((True, False), (11,)), ((False, False), (11, 8))]
+        for (timestamp, distortion), dropped in tries:
+            items = output_items(self.orientation, self.contact, timestamp, distortion)
+            budget = link_budget(items, len(self.stations), self.records_hz, baud)
+            if budget.fits:
+                return items, budget, dropped
+        raise ConfigurationError(
+            f"the link cannot carry this configuration: {budget.describe()}; use fewer stations, "
+            f"a lower rate (polling or R3 = 120 Hz), no orientation, or a higher baud rate")
+
+    def _reset_stream_state(self) -> None:
+        self._decoder = LibertyDecoder(self.items, "binary")
+        self._ts_last: int | None = None
+        self._ts_wrap = 0
+        self._ts0: int | None = None
+        self._frame_last_global: int | None = None
+        self._frame_wrap = 0
+        self._frame0: int | None = None
+        self._host0: float | None = None
+        self._last_frame: dict[int, int] = {}
+        self._frame_step: int | None = None
+        self._last_flag: dict[int, int] = {}
+        self._last_distortion: dict[int, int] = {}
+        self._skipped_reported = 0
+        self._next_poll = 0.0
+        self._last_byte_t = 0.0
+        self._acquiring = False
+
+    # ------------------------------------------------------------------ events
+    def _event(self, kind: str, message: str, t_s: float | None = None, *,
+               level: int | None = None, **data: object) -> None:
+        if level is None:
+            level = logging.WARNING if kind in ("warning", "frame_gap", "error_flag") else (
+                logging.INFO)
+        log.log(level, "%s: %s", kind, message)
+        with self._lock:
+            self._events.append(DeviceEvent(kind, message, t_s, dict(data)))
+
+    def events(self) -> list[DeviceEvent]:
+        """Events since the last call, oldest first."""
+        with self._lock:
+            out, self._events = self._events, []
+        return out
+
+    # ------------------------------------------------------------------ port I/O
+    def _port(self) -> serial.SerialBase:
+        if self._ser is None:
+            raise LinkError(f"the Liberty on {self.url} is not open; call open() first")
+        return self._ser
+
+    def _write(self, data: bytes) -> None:
+        try:
+            self._port().write(data)
+        except (serial.SerialException, OSError) as err:
+            raise LinkError(f"link to {self.url} lost while writing {data!r}: {err}") from err
+
+    def _read_chunk(self, timeout_s: float) -> bytes:
+        """Bytes available within `timeout_s` (b"" on timeout): one blocking byte, then a drain.
+
+        A link failure met while draining is raised on the next call, so bytes already read
+        are delivered first.
+        """
+        if self._link_error is not None:
+            err, self._link_error = self._link_error, None
+            raise err
+        ser = self._port()
+        try:
+            ser.timeout = max(0.0, timeout_s)
+            first = ser.read(1)
+        except (serial.SerialException, OSError) as err:
+            raise LinkError(f"link to {self.url} lost: {err}") from err
+        if not first:
+            return b""
+        data = bytearray(first)
+        try:
+            ser.timeout = 0
+            # usually exactly the rest of a cycle: reading no further than that keeps a socket's
+            # end-of-file from being met (pyserial then drops the bytes of that read)
+            data += ser.read(max(1, self._cycle_bytes - 1))
+            while ser.in_waiting > 0 and len(data) < (1 << 20):
+                more = ser.read(max(ser.in_waiting, 4096))
+                if not more:
+                    break
+                data += more
+        except (serial.SerialException, OSError) as err:
+            self._link_error = LinkError(f"link to {self.url} lost: {err}")
+            self._link_error.__cause__ = err
+        self._last_byte_t = time.monotonic()
+        if self.raw_sink is not None:
+            self.raw_sink(bytes(data))
+        return bytes(data)
+
+    def _read_until(self, max_s: float, done: Callable[[bytes], bool] | None = None,
+                    quiet_s: float | None = None) -> bytes:
+        """Collect bytes for up to `max_s`; stop early when `done(data)` holds, or once bytes came
+        and then none for `quiet_s`."""
+        data = bytearray()
+        end = time.monotonic() + max_s
+        while True:
+            now = time.monotonic()
+            if now >= end:
+                break
+            wait = end - now if quiet_s is None or not data else min(end - now, quiet_s)
+            chunk = self._read_chunk(wait)
+            data += chunk
+            if done is not None and done(bytes(data)):
+                break
+            if not chunk and data and quiet_s is not None:
+                break
+        return bytes(data)
+
+    # ------------------------------------------------------------------ open / setup
+    def open(self) -> None:
+        """Open the port and configure the unit; raises LinkError, DeviceError, ConfigurationError."""
+        if self._ser is not None:
+            return
+        self._link_error = None
+        try:
+            from devices import urlhandler  # registers virtual:// with pyserial
+
+            urlhandler.register()
+        except ImportError:
+            pass
+        try:
+            self._ser = serial.serial_for_url(self.url, baudrate=self.baud,
+                                              timeout=self.timeout_s, do_not_open=False)
+        except (serial.SerialException, OSError, ValueError) as err:
+            raise LinkError(f"cannot open {self.url!r} at {self.baud} baud: {err}") from err
+        self._event("connected", f"opened {self.url}", url=self.url)
+        try:
+            self._setup()
+        except BaseException:
+            self._close_port()
+            raise
+
+    def _setup(self) -> None:
+        self._reset_stream_state()
+        self._recover()
+        self._whoami()
+        self._set("F", 1, essential=True)  # binary output
+        self._set("U", 1, essential=True)  # centimetres
+        self._set("O", "*", *self.items, essential=True)
+        self._set("H", "*", *self.hemisphere, essential=True)
+        self._activate_stations()
+        if self.continuous_hz:
+            self._set("R", CONTINUOUS_RATES[self.continuous_hz], essential=True)
+        self._set("Q", 0, essential=False)  # frame count and timestamp from 0
+        budget = self.budget
+        if budget.capacity_bytes_per_s is None:
+            self._event("warning", f"byte-rate check skipped on {self.url}: {budget.describe()}",
+                        level=logging.INFO, bytes_per_s=budget.bytes_per_s)
+        elif (budget.utilisation or 0) > 0.8:
+            self._event("warning", f"link close to full: {budget.describe()}")
+        if self._dropped_items:
+            self._event("warning", f"items {list(self._dropped_items)} left out of the output list "
+                        f"so the link carries it: {budget.describe()}")
+        mode = f"continuous {self.continuous_hz} Hz" if self.continuous_hz else (
+            f"polling {self.rate_hz:g} Hz")
+        self._event("configured", f"{mode}, stations {list(self.stations)}, output list "
+                    f"{list(self.items)}; {budget.describe()}", items=list(self.items),
+                    format="binary", stations=list(self.stations),
+                    rate_hz=float(self.continuous_hz or DEFAULT_UPDATE_HZ),
+                    poll_hz=None if self.continuous_hz else self.rate_hz,
+                    bytes_per_s=budget.bytes_per_s)
+        self._acquiring = True
+        self._last_byte_t = time.monotonic()
+        if self.continuous_hz:
+            self._write(encode_command("C"))
+        else:
+            self._next_poll = time.monotonic()
+
+    def _recover(self) -> None:
+        """Section 6: P stops streaming, settle, discard; a bare CR must draw an error reply."""
+        self._write(POLL)
+        self._read_until(self.settle_s)
+        self._write(encode_command(""))
+        answer = self._read_until(self.timeout_s, quiet_s=min(0.1, self.timeout_s))
+        if not answer:
+            self._event("warning", f"no answer to a bare CR within {self.timeout_s:g} s "
+                        f"(an error reply was expected)")
+        else:
+            log.debug("answer to bare CR (discarded): %r", answer[:80])
+
+    def _whoami(self) -> None:
+        """^V: the answer must name a Liberty (binary frame or ASCII text, whichever state)."""
+        self._write(WHOAMI)
+
+        def complete(data: bytes) -> bool:
+            return any(isinstance(x, Reply) and x.answers("^V")
+                       for x in LibertyDecoder(None, "binary").feed(data))
+
+        data = self._read_until(self.timeout_s, complete, quiet_s=0.15)
+        text = identity_text(data)
+        if not text:
+            raise DeviceError(f"no answer to WhoAmI (^V) from {self.url} within "
+                              f"{self.timeout_s:g} s: is a Liberty connected and powered?")
+        if not is_liberty_identity(text):
+            raise DeviceError(f"WhoAmI (^V) answer from {self.url} is {text[:120]!r}, expected "
+                              f"text naming a Polhemus LIBERTY")
+        if not any(isinstance(x, Reply) for x in _replies(data)):
+            log.info("WhoAmI answer came as bare text, without a reply header (the page leaves "
+                     "the ASCII form unclear; accepted)")
+        self.identity = text
+        self._event("identity", text.splitlines()[0], identity=text)
+
+    def _set(self, command: str, station: int | str | None, *params: object,
+             essential: bool) -> None:
+        """Send a set command (the unit answers nothing); an error reply is raised or reported."""
+        data = encode_command(command, station, *params)
+        self._write(data)
+        if self.command_gap_s <= 0:
+            return
+        got = self._read_until(self.command_gap_s)
+        for reply in _replies(got):
+            if not reply.is_error:
+                continue
+            message = (f"the unit rejected {data!r}: {reply.text or '(no text)'} "
+                       f"({describe_error(reply.error)})")
+            if essential:
+                raise ConfigurationError(message)
+            self._event("warning", message)
+
+    def _query(self, query: bytes, command: str) -> Reply | None:
+        self._write(query)
+
+        def complete(data: bytes) -> bool:
+            return any(r.answers(command) and not r.is_error for r in _replies(data))
+
+        data = self._read_until(self.timeout_s, complete)
+        for r in _replies(data):
+            if r.answers(command) and not r.is_error:
+                return r
+        return None
+
+    def _activate_stations(self) -> None:
+        wanted = set(self.stations)
+        reply = self._query(encode_command("^U", 0), "^U")
+        stmap = None
+        if reply is not None:
+            try:
+                stmap = parse_station_map(reply)
+            except DeviceError as err:
+                self._event("warning", f"cannot read the ^U0 answer: {err}")
+        if stmap is None:
+            self._event("warning", "no usable answer to ^U0: cannot check that the stations are "
+                        "detected; activating them anyway")
+            for s in self.stations:
+                self._set("^U", s, 1, essential=False)
+            return
+        self.station_map = stmap
+        missing = sorted(wanted - stmap.detected)
+        if missing:
+            raise ConfigurationError(
+                f"stations {missing} have no sensor detected (detected: "
+                f"{sorted(stmap.detected) or 'none'}); plug them in or change the station list")
+        for s in sorted(wanted - stmap.active):
+            self._set("^U", s, 1, essential=True)
+        for s in sorted(stmap.active - wanted):
+            self._set("^U", s, 0, essential=False)
+
+    # ------------------------------------------------------------------ reading
+    def read(self, timeout_s: float | None = None) -> SampleBatch | None:
+        """The records that arrived within `timeout_s` (default: the port timeout), or None.
+
+        In polling mode the `P` commands are sent from here at `rate_hz`. Raises LinkError when the
+        link drops, the unit restarts or nothing arrives for `stall_s`.
+        """
+        self._port()
+        if not self._acquiring:
+            raise DeviceError(f"the Liberty on {self.url} is not acquiring")
+        timeout = self.timeout_s if timeout_s is None else max(0.0, float(timeout_s))
+        deadline = time.monotonic() + timeout
+        period = 1.0 / self.rate_hz
+        while True:
+            now = time.monotonic()
+            wake = deadline
+            if not self.continuous_hz:
+                if now >= self._next_poll:
+                    self._write(POLL)
+                    # stay on the grid; after a long stall restart it instead of bursting
+                    self._next_poll = max(self._next_poll + period, now)
+                wake = min(wake, self._next_poll)
+            chunk = self._read_chunk(max(0.0, wake - now))
+            if chunk:
+                batch = self._handle(self._decoder.feed(chunk), time.monotonic())
+                if batch is not None:
+                    return batch
+            elif time.monotonic() - self._last_byte_t > self.stall_s:
+                raise LinkError(f"no data from {self.url} for {self.stall_s:g} s")
+            if time.monotonic() >= deadline:
+                return None
+
+    def _handle(self, items: list[object], host_t: float) -> SampleBatch | None:
+        skipped = self._decoder.skipped_bytes - self._skipped_reported
+        if skipped:
+            self._skipped_reported = self._decoder.skipped_bytes
+            self._event("skipped_bytes", f"skipped {skipped} byte(s) that were no record "
+                        f"({self._decoder.skipped_bytes} in all)", count=skipped,
+                        total=self._decoder.skipped_bytes)
+        records: list[LibertyRecord] = []
+        for x in items:
+            if isinstance(x, LibertyRecord):
+                if x.station in self.stations:
+                    records.append(x)
+                else:
+                    self.foreign_records += 1
+                    if self.foreign_records == 1:
+                        self._event("warning", f"record of unconfigured station {x.station} "
+                                    "ignored", station=x.station)
+            elif isinstance(x, Banner):
+                self._acquiring = False
+                raise LinkError(f"the unit on {self.url} restarted (LIBERTY Ready!) and lost its "
+                                "configuration")
+            elif isinstance(x, Reply) and x.is_error:
+                self._event("warning", f"error reply while acquiring: {x.text!r} "
+                            f"({describe_error(x.error)})")
+            elif isinstance(x, TextLine | Reply):
+                log.debug("ignored while acquiring: %r", x)
+        if not records:
+            return None
+        return self._to_batch(records, host_t)
+
+    def _to_batch(self, records: list[LibertyRecord], host_t: float) -> SampleBatch:
+        n = len(records)
+        t_s = np.empty(n)
+        xyz = np.empty((n, 3))
+        station = np.empty(n, np.int64)
+        frame = np.full(n, -1, np.int64)
+        flags = np.zeros(n, np.uint8)
+        distortion = np.full(n, -1, np.int64)
+        stylus = np.full(n, -1, np.int64)
+        sync = np.full(n, -1, np.int64)
+        quat = np.full((n, 4), np.nan) if self.orientation else None
+        if self._host0 is None:
+            self._host0 = host_t
+        for k, r in enumerate(records):
+            self.records += 1
+            station[k] = r.station
+            xyz[k] = r.position if r.position is not None else (
+                r.position_ext if r.position_ext is not None else (np.nan,) * 3)
+            t_s[k] = self._device_time(r, host_t)
+            if r.frame is not None:
+                frame[k] = r.frame
+                if self.continuous_hz:
+                    self._check_frame(r.station, r.frame, float(t_s[k]))
+            flags[k] = r.error & 0xFF
+            self._check_flag(r.station, r.error, float(t_s[k]))
+            if r.distortion is not None:
+                distortion[k] = r.distortion
+                if self._last_distortion.get(r.station, 0) != r.distortion:
+                    self._event("distortion", f"station {r.station}: distortion level "
+                                f"{r.distortion} (0 none, 1 minor, 2 significant)", float(t_s[k]),
+                                station=r.station, level=r.distortion)
+                self._last_distortion[r.station] = r.distortion
+            if r.stylus is not None:
+                stylus[k] = r.stylus
+            if r.sync is not None:
+                sync[k] = r.sync
+            if quat is not None and r.quaternion is not None:
+                quat[k] = r.quaternion
+        return SampleBatch.from_arrays(t_s, station, xyz, frame=frame, flags=flags,
+                                       distortion=distortion, stylus=stylus, sync=sync,
+                                       host_t_s=np.full(n, host_t), quat_wxyz=quat)
+
+    def _device_time(self, r: LibertyRecord, host_t: float) -> float:
+        """Seconds since the first record: timestamp item, else frame / rate, else host clock."""
+        if r.timestamp_ms is not None:
+            if self._ts_last is not None and r.timestamp_ms < self._ts_last and (
+                    self._ts_last - r.timestamp_ms) > _U32 // 2:
+                self._ts_wrap += _U32
+            self._ts_last = r.timestamp_ms
+            t = r.timestamp_ms + self._ts_wrap
+            if self._ts0 is None:
+                self._ts0 = t
+            return (t - self._ts0) / 1000.0
+        if r.frame is not None:
+            last = self._frame_last_global
+            if last is not None and r.frame < last and last - r.frame > _U32 // 2:
+                self._frame_wrap += _U32
+            self._frame_last_global = r.frame
+            f = r.frame + self._frame_wrap
+            if self._frame0 is None:
+                self._frame0 = f
+            return (f - self._frame0) / float(self.continuous_hz or DEFAULT_UPDATE_HZ)
+        assert self._host0 is not None
+        return host_t - self._host0
+
+    def _check_frame(self, st: int, frame: int, t_s: float) -> None:
+        """Continuous mode only: a frame-count gap means records were lost on the way."""
+        last = self._last_frame.get(st)
+        self._last_frame[st] = frame
+        if last is None:
+            return
+        diff = (frame - last) % _U32
+        if diff == 0 or diff > _U32 // 2:
+            self._event("warning", f"station {st}: frame count went from {last} to {frame}", t_s,
+                        station=st)
+            return
+        if self._frame_step is None:
+            # whether the count advances by 1 or by 2 per record at 120 Hz is unclear: learn it
+            self._frame_step = 2 if (self.continuous_hz == 120 and diff == 2) else 1
+            if self._frame_step == 2:
+                log.info("frame count advances by 2 per record at 120 Hz; gaps measured so")
+        missed = diff // self._frame_step - 1
+        if missed > 0:
+            self.missed_frames += missed
+            self._event("frame_gap", f"station {st}: {missed} frame(s) missed ({last} -> {frame}; "
+                        f"{self.missed_frames} in all)", t_s, station=st, missed=missed,
+                        total=self.missed_frames)
+
+    def _check_flag(self, st: int, error: int, t_s: float) -> None:
+        if error:
+            self.flag_counts[error] += 1
+        previous = self._last_flag.get(st, 0)
+        if error != previous:
+            if error:
+                self._event("error_flag", f"station {st}: {describe_error(error)}", t_s,
+                            station=st, flag=chr(error) if error >= 0x20 else error,
+                            count=self.flag_counts[error])
+            else:
+                self._event("error_flag", f"station {st}: flag {describe_error(previous)} "
+                            "cleared", t_s, station=st, flag=None,
+                            count=self.flag_counts[previous])
+        self._last_flag[st] = error
+
+    # ------------------------------------------------------------------ closing
+    def _close_port(self) -> None:
+        ser, self._ser = self._ser, None
+        if ser is None:
+            return
+        try:
+            ser.close()
+        except (serial.SerialException, OSError) as err:
+            log.debug("closing %s: %s", self.url, err)
+
+    def close(self) -> None:
+        """Stop the unit's output (`P`) and close the port; safe to call twice."""
+        if self._ser is None:
+            return
+        self._acquiring = False
+        try:
+            self._ser.write(POLL)
+            self._ser.flush()
+        except (serial.SerialException, OSError) as err:
+            log.debug("could not send P on close of %s: %s", self.url, err)
+        self._close_port()
+
+    def __enter__(self) -> LibertyDriver:
+        self.open()
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+
+def _replies(data: bytes) -> list[Reply]:
+    """Replies in a setup answer, whichever format the unit was in."""
+    found = [x for x in LibertyDecoder(None, "binary").feed(data) if isinstance(x, Reply)]
+    if found:
+        return found
+    dec = LibertyDecoder(None, "ascii")
+    return [x for x in dec.feed(data) + dec.flush() if isinstance(x, Reply)]
+
+
+def identity_text(data: bytes) -> str:
+    """The WhoAmI text in an answer: the body of a binary ^V reply, else the ASCII lines."""
+    dec = LibertyDecoder(None, "binary")
+    for x in dec.feed(data) + dec.flush():
+        if isinstance(x, Reply) and x.answers("^V"):
+            return x.body.decode("latin-1").replace("\r\n", "\n").replace("\r", "\n").strip(
+                "\x00\n ")
+    lines: list[str] = []
+    adec = LibertyDecoder(None, "ascii")
+    for x in adec.feed(data) + adec.flush():
+        if isinstance(x, Reply | TextLine):
+            lines.append(x.text)
+    # the text from the first line naming the unit (earlier lines are stale output)
+    for i, line in enumerate(lines):
+        if is_liberty_identity(line):
+            return "\n".join(lines[i:]).strip()
+    return "\n".join(lines).strip()
