@@ -4,16 +4,15 @@ and the live/replay sessions. Files are written to a temporary name and renamed:
 
 from __future__ import annotations
 
-import os
-import tempfile
+import io
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from mapping.errors import MappingError
 from mapping.grid import ProbabilisticMap, UpdateStats
+from mapping.pointcloud import atomic_write_bytes
 
 if TYPE_CHECKING:
     from mapping.shape import ShapeReport
@@ -92,20 +91,9 @@ def export_npz(path: str | Path, pmap: ProbabilisticMap, *, samples_used: int | 
             arrays.update(_history_arrays(np.asarray(value, dtype=np.float64).reshape(-1, 3)))
         else:
             arrays[key] = np.asarray(value)
-    parent = out.parent if str(out.parent) else Path(".")
-    if not parent.is_dir():
-        raise MappingError(f"cannot write {out}: directory {parent} does not exist")
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=parent)
-    try:
-        with os.fdopen(fd, "wb") as f:  # a file object: numpy does not append ".npz" to it
-            np.savez_compressed(f, **arrays)
-        os.replace(tmp, out)
-    except OSError as err:
-        Path(tmp).unlink(missing_ok=True)
-        raise MappingError(f"cannot write {out}: {err.strerror or err}") from err
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)
+    atomic_write_bytes(out, buf.getvalue())
     return out
 
 

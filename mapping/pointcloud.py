@@ -55,15 +55,25 @@ def write_ply(path: str | Path, xyz_cm: np.ndarray, probability: np.ndarray | No
         table = np.stack(cols, axis=1) if n else np.empty((0, len(names)))
         lines = ["\t".join(f"{v:.7g}" for v in row) for row in table]
         body = ("\n".join(lines) + ("\n" if lines else "")).encode("ascii")
-    _atomic_write(Path(path), head + body)
+    atomic_write_bytes(Path(path), head + body)
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write `data` to a temporary file beside `path`, then rename: `path` is never half-written.
+
+    The file gets the usual permissions (0o666 less the umask), not mkstemp's private 0o600.
+    """
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise MappingError(f"cannot write {path}: directory {parent} does not exist")
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=parent)
     except OSError as err:
         raise MappingError(f"cannot write {path}: {err.strerror or err}") from err
     try:
+        umask = os.umask(0)
+        os.umask(umask)
+        os.fchmod(fd, 0o666 & ~umask)
         with os.fdopen(fd, "wb") as f:
             f.write(data)
         os.replace(tmp, path)
