@@ -1,0 +1,226 @@
+"""Arguments and the run-and-summarise logic shared by the session commands (demo, live, replay).
+
+Each command adds its own source flags, then calls `add_session_args` and `run_session`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import signal
+import sys
+import threading
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from app.config import ConfigError, ExperimentConfig, config_to_toml, load_config
+from app.errors import KNOWN_ERRORS
+from app.pipeline import Progress, Session, SessionResult
+from app.sinks import add_sink_args, open_output
+from app.streaming import RerunStreamer, make_blueprint
+
+#: Where new session directories go when --record is not given.
+RECORDINGS_ROOT = Path("recordings")
+
+
+def add_session_args(parser: argparse.ArgumentParser, *, seconds_default: float | None = None
+                     ) -> None:
+    """--config, --origin, --interval, --seconds, --export, --record, --no-progress and the sinks."""
+    g = parser.add_argument_group("session")
+    g.add_argument("--config", metavar="F.toml", type=Path, help="experiment config (TOML)")
+    g.add_argument("--origin", metavar="X,Y,Z",
+                   help="workspace minimum corner in tracker cm (overrides the config)")
+    g.add_argument("--interval", metavar="S", type=float,
+                   help="map update period in device seconds (default: config, 1 s; the seed: 15)")
+    g.add_argument("--seconds", metavar="N", type=float, default=seconds_default,
+                   help="stop after N seconds of device time"
+                        + (f" (default {seconds_default:g})" if seconds_default else ""))
+    g.add_argument("--export", metavar="OUT.npz", type=Path,
+                   help="write the final map (npz layout of `graspmap map`)")
+    g.add_argument("--record", metavar="DIR", type=Path,
+                   help="session directory to write (default: a new one under recordings/)")
+    g.add_argument("--no-progress", action="store_true", help="no progress line on stderr")
+    add_sink_args(parser)
+
+
+def session_config(args: argparse.Namespace, **overrides: Any) -> ExperimentConfig:
+    """Defaults < --config file < --origin/--interval < `overrides` (None values ignored)."""
+    flags: dict[str, Any] = {"origin_cm": args.origin, "interval_s": args.interval}
+    flags.update(overrides)
+    return load_config(args.config, flags)
+
+
+def session_directory(args: argparse.Namespace, *, record: bool) -> Path | None:
+    """The session directory: --record DIR, or a new dir under recordings/ when recording."""
+    from devices.recording import new_session_dir
+
+    if args.record is not None:
+        return Path(args.record)
+    return new_session_dir(RECORDINGS_ROOT) if record else None
+
+
+class ProgressLine:
+    """The one-line progress display: rewritten in place on a tty, a line every 10 s otherwise."""
+
+    def __init__(self, stream: TextIO | None = None, *, every_s_not_tty: float = 10.0) -> None:
+        self.stream = stream if stream is not None else sys.stderr
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.every_s_not_tty = every_s_not_tty
+        self._last_printed = -1e9
+        self._width = 0
+
+    def __call__(self, p: Progress) -> None:
+        text = (f"{p.elapsed_s:7.1f} s  device {p.sensor_s:7.1f} s  {p.samples_per_s:6.0f} samples/s"
+                f"  {p.occupied:6d} cells  update {p.updates:5d}  queue {p.queue_depth}")
+        if self.tty:
+            pad = max(0, self._width - len(text))
+            self.stream.write("\r" + text + " " * pad)
+            self._width = len(text)
+            self.stream.flush()
+        elif p.elapsed_s - self._last_printed >= self.every_s_not_tty:
+            self._last_printed = p.elapsed_s
+            self.stream.write(text + "\n")
+            self.stream.flush()
+
+    def end(self) -> None:
+        """Leave the line (on a tty) so the summary starts on a fresh one."""
+        if self.tty and self._width:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def format_summary(name: str, res: SessionResult, cfg: ExperimentConfig,
+                   rrd: Path | None) -> str:
+    """The end-of-session summary printed by a command."""
+    c = res.centroid_ws_cm
+    centroid = ("none" if not np.all(np.isfinite(c))
+                else f"({c[0]:.2f}, {c[1]:.2f}, {c[2]:.2f}) cm workspace frame")
+    lines = [
+        f"graspmap {name}: session ended ({res.ended_by or 'end'}) after {res.sensor_s:.1f} s device "
+        f"time, {res.wall_s:.1f} s wall",
+        f"  samples: {res.samples_received} received, {res.finger_samples} from fingers, "
+        f"{res.samples_used} mapped, {res.samples_outside} outside the workspace"
+        + (f", dropped {res.dropped}" if res.dropped else ""),
+        f"  updates: {res.updates} (every {cfg.interval_s:g} s)",
+        f"  occupied cells: {res.occupied_count} (P >= {cfg.threshold:g})",
+        f"  centroid: {centroid}",
+    ]
+    if res.identity:
+        lines.append(f"  device: {res.identity}")
+    if res.events:
+        lines.append("  events: " + ", ".join(f"{k} {v}" for k, v in sorted(res.events.items())))
+    if res.session_dir is not None:
+        lines.append(f"  session directory: {res.session_dir}")
+    if rrd is not None:
+        lines.append(f"  rerun recording: {rrd}")
+    if res.export_path is not None and res.error is None:
+        lines.append(f"  export: {res.export_path}")
+    return "\n".join(lines)
+
+
+def run_session(
+    name: str,
+    args: argparse.Namespace,
+    cfg: ExperimentConfig,
+    make_source: Callable[[Any | None], Callable[[], Any]],
+    *,
+    identity: str = "",
+    record: bool = True,
+    seconds: float | None = None,
+) -> int:
+    """Open recording + Rerun output, run a `Session`, print the summary; the exit status.
+
+    make_source(recorder) returns the source factory (the recorder, possibly None, is where a
+    driver sends its raw bytes). With --serve, the process keeps serving after the session until
+    Ctrl-C so the web viewer can still load the data.
+    """
+    from devices.recording import SessionRecorder
+
+    session_dir = session_directory(args, record=record)
+    recorder = None
+    if record:
+        assert session_dir is not None
+        recorder = SessionRecorder(session_dir, config_toml=config_to_toml(cfg), identity=identity)
+    out_dir = session_dir
+    if out_dir is None and not (args.save or args.serve or args.connect or args.headless):
+        from devices.recording import new_session_dir
+
+        out_dir = new_session_dir(RECORDINGS_ROOT)
+    output = None
+    try:
+        output = open_output(args, make_blueprint(cfg), out_dir)
+        for line in output.messages:
+            print(f"graspmap {name}: {line}", file=sys.stderr)
+        progress = None if args.no_progress else ProgressLine()
+        stop = threading.Event()
+        session = Session(cfg, make_source(recorder), RerunStreamer(cfg, output.rec),
+                          recorder=recorder, seconds=seconds if seconds is not None else args.seconds,
+                          export=args.export, progress=progress, stop_event=stop)
+    except BaseException:
+        # nothing ran yet: leave no open recording or stream behind
+        if recorder is not None:
+            recorder.close()
+        if output is not None:
+            output.shutdown()
+        raise
+    previous = _sigterm_stops(stop)
+    try:
+        res = session.run()
+    finally:
+        if progress is not None:
+            progress.end()
+        output.close()
+    print(format_summary(name, res, cfg, output.save_path))
+    if res.error is not None:
+        known = isinstance(res.error, KNOWN_ERRORS)
+        kind = "" if known else f"{type(res.error).__name__}: "
+        print(f"graspmap {name}: error: the session was ended by {kind}{res.error} "
+              f"(what was acquired is saved)", file=sys.stderr)
+    if output.serving and res.error is None:
+        print(f"graspmap {name}: still serving {output.web_url} - press Ctrl-C to quit",
+              file=sys.stderr)
+        with contextlib.suppress(KeyboardInterrupt):
+            _wait_forever(stop)
+    _restore_sigterm(previous)
+    output.shutdown()
+    if res.error is not None:
+        return 2 if isinstance(res.error, KNOWN_ERRORS) else 1
+    return 0
+
+
+def _wait_forever(stop: threading.Event) -> None:
+    stop.clear()
+    while not stop.wait(0.5):
+        pass
+
+
+def _sigterm_stops(stop: threading.Event) -> Any:
+    """SIGTERM ends a session like Ctrl-C (main thread only; returns the previous handler)."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    return signal.signal(signal.SIGTERM, lambda *_: stop.set())
+
+
+def _restore_sigterm(previous: Any) -> None:
+    if previous is not None:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def parse_speed(text: str) -> float:
+    """`--speed K` (K > 0) or `--speed max` (inf) for argparse."""
+    if text.strip().lower() in ("max", "inf"):
+        return float("inf")
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"speed {text!r}: expected a number > 0 or 'max'") from None
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"speed {text!r}: expected a number > 0 or 'max'")
+    return v
+
+
+__all__ = ["ConfigError", "ProgressLine", "add_session_args", "format_summary", "parse_speed",
+           "run_session", "session_config"]

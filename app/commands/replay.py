@@ -1,0 +1,48 @@
+"""`graspmap replay RECORDING`: a session directory or samples CSV through the live pipeline.
+
+`--speed max` replays as fast as the machine goes; the map equals the live session's, bit for bit.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from app.commands._session_args import add_session_args, parse_speed, run_session, session_config
+from app.config import ConfigError
+
+
+def add_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Register `replay`."""
+    p = subparsers.add_parser(
+        "replay", help="replay a recorded session through the pipeline and viewer",
+        description="Replay a session directory or samples CSV through the same pipeline as a live "
+                    "session (map updates, Rerun stream, export).")
+    p.add_argument("recording", type=Path, help="session directory or samples CSV")
+    p.add_argument("--speed", type=parse_speed, default=1.0, metavar="K|max",
+                   help="replay K times faster than recorded, or 'max' (default 1)")
+    add_session_args(p)
+    p.set_defaults(run=run)
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    """Replay `args.recording`; records a new session only with --record DIR."""
+    from devices.replay import ReplaySource
+
+    rec_path: Path = args.recording
+    if not rec_path.exists():
+        raise ConfigError(f"recording {rec_path} does not exist, expected a session directory or "
+                          f"a samples CSV")
+    config_file = args.config
+    if config_file is None and rec_path.is_dir() and (rec_path / "session.toml").exists():
+        config_file = rec_path / "session.toml"  # the recorded session's own config
+    args.config = config_file
+    cfg = session_config(args)
+
+    def make_source(_recorder: Any | None) -> Any:
+        return lambda: ReplaySource(rec_path, speed=args.speed)
+
+    return run_session("replay", args, cfg, make_source, identity=f"replay of {rec_path}",
+                       record=args.record is not None)

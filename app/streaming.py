@@ -1,0 +1,344 @@
+"""Everything graspmap sends to Rerun: the entity paths of issue 4, their timelines and the blueprint.
+
+All Rerun calls of the project live here; the pipeline hands plain numpy arrays to `RerunStreamer`.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from app.config import ExperimentConfig
+from devices.samples import DeviceEvent, SampleBatch
+
+#: Timelines: the device clock (duration since session start) and the map update number.
+SENSOR_TIME = "sensor_time"
+UPDATE = "update"
+
+#: Entity paths (a public interface: users build blueprints and scripts on them).
+WORLD = "world"
+WORKSPACE = "world/workspace"
+FINGERS = "world/fingers"
+OCCUPIED = "world/map/occupied"
+SOURCES = "world/map/sources"
+CENTROID = "world/centroid"
+CENTROID_PATH = "world/centroid_path"
+OBJECT_POSE = "world/object_pose"
+OBJECT = "object"
+OBJECT_OCCUPIED = "object/occupied"
+OBJECT_SHELL = "object/shell"
+PLOT_OCCUPIED = "plots/occupied_cells"
+PLOT_SAMPLES = "plots/samples"
+PLOT_CENTROID = "plots/centroid"
+LOG = "log"
+
+#: Seconds of finger trail the default blueprint shows behind the time cursor.
+TRAIL_S = 3.0
+
+# Finger colours (RGBA), cycled by finger order: cool hues only, so that warm pixels in the
+# viewer are occupied cells (the browser test relies on it).
+_FINGER_COLOURS = np.array(
+    [[60, 160, 230, 255], [90, 200, 90, 255], [170, 90, 210, 255], [40, 200, 190, 255],
+     [120, 120, 240, 255], [150, 220, 150, 255]], dtype=np.uint8)
+
+# Probability colour ramp (threshold -> 1): yellow, orange, red, dark red.
+_RAMP = np.array([[255, 230, 80], [250, 150, 40], [220, 50, 40], [130, 0, 30]], dtype=np.float64)
+
+_EVENT_LEVEL = {
+    "link_lost": "ERROR", "error": "ERROR", "crash": "ERROR",
+    "frame_gap": "WARN", "error_flag": "WARN", "distortion": "WARN", "skipped_bytes": "WARN",
+    "queue_full": "WARN", "warning": "WARN", "reconnected": "WARN",
+}
+
+
+def probability_colours(p: np.ndarray, threshold: float) -> np.ndarray:
+    """(M,) probabilities in [threshold, 1] -> (M, 4) uint8 RGBA along a yellow-to-dark-red ramp."""
+    p = np.asarray(p, dtype=np.float64).reshape(-1)
+    u = np.clip((p - threshold) / max(1e-9, 1.0 - threshold), 0.0, 1.0) * (len(_RAMP) - 1)
+    lo = np.minimum(u.astype(np.int64), len(_RAMP) - 2)
+    f = (u - lo)[:, None]
+    rgb = _RAMP[lo] * (1.0 - f) + _RAMP[lo + 1] * f
+    out = np.empty((p.shape[0], 4), dtype=np.uint8)
+    out[:, :3] = np.round(rgb).astype(np.uint8)
+    out[:, 3] = 255
+    return out
+
+
+@dataclass(frozen=True)
+class MapSnapshot:
+    """The map state after one update, as the streamer draws it.
+
+    update: update sequence number (1, 2, ...).
+    t_s: session time of the update (device clock, s): the newest sample drained so far.
+    occupied_ws_cm: (M, 3) centres of the occupied cells, workspace frame, cm.
+    occupied_probability: (M,) their probability.
+    centroid_ws_cm: (3,) centroid, workspace frame, cm (NaN when nothing is occupied).
+    samples_total: samples inserted in the map since session start.
+    samples_received: finger samples received since session start (mapped or not).
+    shell_vertices_cm: (V, 3) spherical shell vertices in the object frame (cm), or None.
+    shell_triangles: (T, 3) int vertex indices of the shell, or None.
+    """
+
+    update: int
+    t_s: float
+    occupied_ws_cm: np.ndarray
+    occupied_probability: np.ndarray
+    centroid_ws_cm: np.ndarray
+    samples_total: int
+    samples_received: int
+    shell_vertices_cm: np.ndarray | None = None
+    shell_triangles: np.ndarray | None = None
+
+    @property
+    def occupied_count(self) -> int:
+        """Number of occupied cells."""
+        return int(self.occupied_ws_cm.shape[0])
+
+
+class RerunStreamer:
+    """Logs a session to one `rr.RecordingStream` (or nothing, when `rec` is None).
+
+    Frames: the `world` subtree is in the tracker frame (+X forward, +Y right, +Z down, cm), declared
+    with `rr.ViewCoordinates.FRD` (right-handed, the viewer puts -Z up). The `object` subtree uses the
+    same axes with the origin at the centroid.
+    Finger samples are buffered and sent with `send_columns` in chunks of at least `flush_s` wall
+    seconds (or `flush_rows` rows), so the file is not made of tiny chunks.
+    Time is per thread in Rerun: call every method from one thread (the mapping loop).
+    """
+
+    def __init__(self, cfg: ExperimentConfig, rec: rr.RecordingStream | None, *,
+                 flush_s: float = 0.5, flush_rows: int = 1024) -> None:
+        self.cfg = cfg
+        self.rec = rec
+        self.flush_s = float(flush_s)
+        self.flush_rows = int(flush_rows)
+        self.origin_cm = np.asarray(cfg.origin_cm, dtype=np.float64)
+        self._names = {int(st): cfg.finger_name(st) for st in cfg.fingers}
+        self._buf: dict[int, list[SampleBatch]] = {}
+        self._buf_rows = 0
+        self._buf_since = time.monotonic()
+        self._last_centroid: np.ndarray | None = None
+        self.samples_sent = 0
+        self.updates_sent = 0
+        self._closed = False
+
+    @property
+    def enabled(self) -> bool:
+        """False when there is no recording stream (headless without --save)."""
+        return self.rec is not None
+
+    # ------------------------------------------------------------------ static scene
+    def log_static(self) -> None:
+        """The coordinate frames, the workspace cube and per-finger styles (static, logged once)."""
+        rec = self.rec
+        if rec is None:
+            return
+        rec.log(WORLD, rr.ViewCoordinates.FRD, static=True)
+        rec.log(OBJECT, rr.ViewCoordinates.FRD, static=True)
+        half = self.cfg.side_cm / 2.0
+        rec.log(WORKSPACE, rr.Boxes3D(centers=[self.origin_cm + half], half_sizes=[[half] * 3],
+                                      colors=[[160, 160, 160, 255]], fill_mode="majorwireframe"),
+                static=True)
+        for i, (_st, name) in enumerate(sorted(self._names.items())):
+            colour = _FINGER_COLOURS[i % len(_FINGER_COLOURS)]
+            rec.log(f"{FINGERS}/{name}", rr.Points3D.from_fields(colors=[colour], radii=[0.25]),
+                    static=True)
+        rec.log(CENTROID, rr.Points3D.from_fields(colors=[[20, 20, 20, 255]], radii=[0.6]),
+                static=True)
+        for axis, colour in zip("xyz", ([220, 60, 60], [60, 180, 60], [60, 90, 230]), strict=True):
+            rec.log(f"{PLOT_CENTROID}/{axis}", rr.SeriesLines(colors=[colour], names=[axis]),
+                    static=True)
+
+    # ------------------------------------------------------------------ samples
+    def log_samples(self, fingers: SampleBatch) -> None:
+        """Queue finger samples (tracker frame cm, device time) for `world/fingers/<name>`."""
+        if self.rec is None or len(fingers) == 0:
+            return
+        for st in np.unique(fingers.station):
+            self._buf.setdefault(int(st), []).append(fingers.select(fingers.station == st))
+        self._buf_rows += len(fingers)
+        if (self._buf_rows >= self.flush_rows
+                or time.monotonic() - self._buf_since >= self.flush_s):
+            self.flush_samples()
+
+    def flush_samples(self) -> None:
+        """Send the buffered finger samples, one `send_columns` chunk per finger."""
+        self._buf_since = time.monotonic()
+        if self.rec is None or not self._buf:
+            return
+        for st, parts in sorted(self._buf.items()):
+            b = SampleBatch.concat(parts)
+            order = np.argsort(b.t_s, kind="stable")
+            name = self._names.get(st, self.cfg.finger_name(st))
+            self.rec.send_columns(
+                f"{FINGERS}/{name}",
+                indexes=[rr.TimeColumn(SENSOR_TIME, duration=b.t_s[order])],
+                columns=rr.Points3D.columns(positions=b.xyz_cm[order]),
+            )
+            self.samples_sent += len(b)
+        self._buf.clear()
+        self._buf_rows = 0
+
+    # ------------------------------------------------------------------ map
+    def _set_time(self, t_s: float, update: int | None) -> None:
+        assert self.rec is not None
+        self.rec.set_time(SENSOR_TIME, duration=float(t_s))
+        if update is not None:
+            self.rec.set_time(UPDATE, sequence=int(update))
+
+    def log_update(self, snap: MapSnapshot) -> None:
+        """One map update: occupied cells, centroid (+ a new path segment), object view and plots."""
+        rec = self.rec
+        if rec is None:
+            return
+        self.flush_samples()
+        self._set_time(snap.t_s, snap.update)
+        cell = self.cfg.cell_cm
+        half = [[cell / 2.0] * 3]
+        centres = np.asarray(snap.occupied_ws_cm, dtype=np.float64).reshape(-1, 3)
+        colours = probability_colours(snap.occupied_probability, self.cfg.threshold)
+        rec.log(OCCUPIED, rr.Boxes3D(centers=centres + self.origin_cm, half_sizes=half,
+                                     colors=colours, fill_mode="solid"))
+        c_ws = np.asarray(snap.centroid_ws_cm, dtype=np.float64).reshape(3)
+        if np.all(np.isfinite(c_ws)):
+            c_tr = c_ws + self.origin_cm
+            rec.log(CENTROID, rr.Points3D.from_fields(positions=[c_tr]))
+            # Only the newest segment is logged; the blueprint shows all of them (whole time range),
+            # so the file grows with the number of updates, not with its square.
+            if self._last_centroid is not None:
+                rec.log(CENTROID_PATH, rr.LineStrips3D([[self._last_centroid, c_tr]],
+                                                       colors=[[30, 30, 30, 255]], radii=[0.08]))
+            self._last_centroid = c_tr
+            rec.log(OBJECT_OCCUPIED, rr.Boxes3D(centers=centres - c_ws, half_sizes=half,
+                                                colors=colours, fill_mode="solid"))
+            for axis, v in zip("xyz", c_ws, strict=True):
+                rec.log(f"{PLOT_CENTROID}/{axis}", rr.Scalars(float(v)))
+        else:
+            rec.log(CENTROID, rr.Points3D.from_fields(positions=np.empty((0, 3))))
+            rec.log(OBJECT_OCCUPIED, rr.Boxes3D(centers=np.empty((0, 3)), half_sizes=half))
+        if snap.shell_vertices_cm is not None and snap.shell_triangles is not None:
+            tris = np.asarray(snap.shell_triangles, dtype=np.uint32).reshape(-1, 3)
+            verts = np.asarray(snap.shell_vertices_cm, dtype=np.float32).reshape(-1, 3)
+            rec.log(OBJECT_SHELL, rr.Mesh3D(vertex_positions=np.nan_to_num(verts),
+                                            triangle_indices=tris,
+                                            albedo_factor=[120, 170, 230, 140]))
+        rec.log(PLOT_OCCUPIED, rr.Scalars(float(snap.occupied_count)))
+        rec.log(PLOT_SAMPLES, rr.Scalars(float(snap.samples_total)))
+        self.updates_sent += 1
+
+    def log_source_map(self, name: str, t_s: float, update: int, occupied_ws_cm: np.ndarray,
+                       probability: np.ndarray) -> None:
+        """A per-source local map (issue 5 fusion) under `world/map/sources/<name>`.
+
+        occupied_ws_cm: (M, 3) cell centres, workspace frame, cm; probability: (M,).
+        """
+        if self.rec is None:
+            return
+        self._set_time(t_s, update)
+        centres = np.asarray(occupied_ws_cm, dtype=np.float64).reshape(-1, 3) + self.origin_cm
+        self.rec.log(f"{SOURCES}/{name}", rr.Boxes3D(
+            centers=centres, half_sizes=[[self.cfg.cell_cm / 2.0] * 3],
+            colors=probability_colours(probability, self.cfg.threshold), fill_mode="solid"))
+
+    def log_object_pose(self, t_s: np.ndarray, translation_cm: np.ndarray,
+                        quat_wxyz: np.ndarray) -> None:
+        """Poses of a moving object (issue 5) as `world/object_pose` Transform3D columns.
+
+        t_s: (N,) device time; translation_cm: (N, 3) tracker frame; quat_wxyz: (N, 4) scalar first
+        (converted here to Rerun's x, y, z, w).
+        """
+        if self.rec is None:
+            return
+        t = np.asarray(t_s, dtype=np.float64).reshape(-1)
+        q = np.asarray(quat_wxyz, dtype=np.float64).reshape(-1, 4)
+        self.rec.send_columns(
+            OBJECT_POSE,
+            indexes=[rr.TimeColumn(SENSOR_TIME, duration=t)],
+            columns=rr.Transform3D.columns(
+                translation=np.asarray(translation_cm, dtype=np.float64).reshape(-1, 3),
+                quaternion=q[:, [1, 2, 3, 0]]),
+        )
+
+    # ------------------------------------------------------------------ events
+    def log_event(self, event: DeviceEvent, t_s: float | None = None) -> None:
+        """A text line under `log` at the event's device time (or `t_s`, or time 0)."""
+        if self.rec is None:
+            return
+        t = event.t_s if event.t_s is not None else (t_s if t_s is not None else 0.0)
+        self.rec.set_time(SENSOR_TIME, duration=float(t))
+        level = _EVENT_LEVEL.get(event.kind, "INFO")
+        self.rec.log(LOG, rr.TextLog(f"[{event.kind}] {event.message}", level=level))
+
+    def log_text(self, kind: str, message: str, t_s: float | None = None) -> None:
+        """Shorthand for an app-level event (session start/end, crash...)."""
+        self.log_event(DeviceEvent(kind, message, t_s), t_s)
+
+    def close(self) -> None:
+        """Send what is buffered and flush the stream (the sinks are closed by `app.sinks`)."""
+        if self._closed:
+            return
+        self._closed = True
+        self.flush_samples()
+        if self.rec is not None:
+            self.rec.flush(timeout_sec=10.0)
+
+    def __enter__(self) -> RerunStreamer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _trail(seconds: float) -> rrb.VisibleTimeRanges:
+    return rrb.VisibleTimeRanges(
+        timeline=SENSOR_TIME,
+        start=rrb.TimeRangeBoundary.cursor_relative(seconds=-float(seconds)),
+        end=rrb.TimeRangeBoundary.cursor_relative(),
+    )
+
+
+def make_blueprint(cfg: ExperimentConfig, *, trail_s: float = TRAIL_S,
+                   extra_overrides: Mapping[str, object] | None = None) -> rrb.Blueprint:
+    """The default layout: world and object 3D views, plots, event log; time panel on sensor_time.
+
+    Finger entities show the last `trail_s` seconds of samples; the centroid path shows every segment
+    up to the cursor.
+    """
+    whole_path = rrb.VisibleTimeRanges(
+        timeline=SENSOR_TIME,
+        start=rrb.TimeRangeBoundary.infinite(),
+        end=rrb.TimeRangeBoundary.cursor_relative(),
+    )
+    overrides: dict[str, object] = {
+        f"/{FINGERS}/{cfg.finger_name(st)}": _trail(trail_s) for st in sorted(cfg.fingers)
+    }
+    overrides[f"/{CENTROID_PATH}"] = whole_path
+    if extra_overrides:
+        overrides.update(extra_overrides)
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(
+                rrb.Spatial3DView(name="world (tracker frame)", origin=f"/{WORLD}",
+                                  overrides=overrides),  # type: ignore[arg-type]
+                rrb.TextLogView(name="events", origin=f"/{LOG}"),
+                row_shares=[3, 1],
+            ),
+            rrb.Vertical(
+                rrb.Spatial3DView(name="object (centroid frame)", origin=f"/{OBJECT}"),
+                rrb.TimeSeriesView(name="occupied cells", origin=f"/{PLOT_OCCUPIED}"),
+                rrb.TimeSeriesView(name="samples mapped", origin=f"/{PLOT_SAMPLES}"),
+                rrb.TimeSeriesView(name="centroid (workspace cm)", origin=f"/{PLOT_CENTROID}"),
+                row_shares=[3, 1, 1, 1],
+            ),
+            column_shares=[3, 2],
+        ),
+        rrb.TimePanel(timeline=SENSOR_TIME, state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.BlueprintPanel(state="collapsed"),
+        auto_views=False,
+    )

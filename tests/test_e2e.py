@@ -1,0 +1,236 @@
+"""End to end through the `graspmap` CLI in subprocesses: demo headless to an .rrd read back with
+RrdReader, `live` against `graspmap simulate` over TCP with faults, and live -> replay bit-identity.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rerun.chunk import RrdReader
+
+ROOT = Path(__file__).resolve().parents[1]
+
+ISSUE4_PATHS = {
+    "/world", "/world/workspace", "/world/fingers/thumb", "/world/fingers/index",
+    "/world/fingers/middle", "/world/map/occupied", "/world/centroid", "/world/centroid_path",
+    "/object", "/object/occupied", "/object/shell", "/plots/occupied_cells", "/plots/samples",
+    "/plots/centroid/x", "/plots/centroid/y", "/plots/centroid/z", "/log",
+}
+
+pytestmark = pytest.mark.slow
+
+
+def graspmap(*argv: str, cwd: Path, timeout_s: float = 120.0) -> subprocess.CompletedProcess:
+    """Run `python -m app ARGV` headless (no DISPLAY) and return the finished process."""
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    return subprocess.run([sys.executable, "-m", "app", *argv], cwd=cwd, env=env,
+                          capture_output=True, text=True, timeout=timeout_s, check=False)
+
+
+def _summary_int(stdout: str, key: str) -> int:
+    m = re.search(rf"{key}: (\d+)", stdout)
+    assert m, f"no '{key}' in the summary:\n{stdout}"
+    return int(m.group(1))
+
+
+def _read(rrd: Path) -> dict[str, list]:
+    out: dict[str, list] = defaultdict(list)
+    for ch in RrdReader(rrd).stream():
+        out[ch.entity_path].append(ch)
+    return out
+
+
+def _last_row(chunks: list, timeline: str, column: str) -> list:
+    """The value of `column` at the largest `timeline` index over temporal chunks."""
+    best_t, best = None, None
+    for ch in chunks:
+        if ch.is_static:
+            continue
+        rb = ch.to_record_batch()
+        ts = rb.column(timeline).to_pylist()
+        vals = rb.column(column).to_pylist()
+        for t, v in zip(ts, vals, strict=True):
+            if best_t is None or t >= best_t:
+                best_t, best = t, v
+    assert best is not None
+    return best
+
+
+def test_demo_headless_to_rrd_and_export(tmp_path: Path) -> None:
+    rrd, npz = tmp_path / "out.rrd", tmp_path / "map.npz"
+    p = graspmap("demo", "--seconds", "20", "--speed", "10", "--save", str(rrd), "--export",
+                 str(npz), "--record", str(tmp_path / "session"), "--no-progress", cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    updates = _summary_int(p.stdout, "updates")
+    chunks = _read(rrd)
+    assert set(chunks) >= ISSUE4_PATHS
+    timelines = {t for cs in chunks.values() for ch in cs for t in ch.timeline_names}
+    assert {"sensor_time", "update"} <= timelines
+    # one /world/map/occupied row per update, numbered 1..updates on the update timeline
+    occ = [ch for ch in chunks["/world/map/occupied"] if not ch.is_static]
+    seq = sorted(v for ch in occ for v in ch.to_record_batch().column("update").to_pylist())
+    assert seq == list(range(1, updates + 1))
+    # --seconds 20 keeps the samples before 20 s: updates at 1..19 s (20 if a poll landed exactly
+    # on it) plus the final one
+    assert updates in (20, 21)
+    export = np.load(npz)
+    final_boxes = _last_row(occ, "update", "Boxes3D:centers")
+    assert len(final_boxes) == int(export["occupied_count"]) > 0
+    final_plot = _last_row(chunks["/plots/occupied_cells"], "update", "Scalars:scalars")
+    assert final_plot[0] == float(export["occupied_count"])
+    # every recorded thumb sample was streamed, in batches (not one row per chunk)
+    from devices.recording import load_samples
+
+    recorded = load_samples(tmp_path / "session").batch
+    thumb = [ch for ch in chunks["/world/fingers/thumb"] if not ch.is_static]
+    rows = sum(ch.num_rows for ch in thumb)
+    assert rows == int((recorded.station == 1).sum()) > 100
+    assert rows / len(thumb) >= 5
+    assert (tmp_path / "session" / "samples.csv").exists()
+    assert (tmp_path / "session" / "raw.bin").stat().st_size > 0
+
+
+@pytest.fixture(scope="module")
+def live_session(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, str]:
+    """`graspmap live` for 8 device seconds against `graspmap simulate --faults ...` over TCP."""
+    tmp = tmp_path_factory.mktemp("live")
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    sim = subprocess.Popen(
+        [sys.executable, "-m", "app", "simulate", "--listen", "127.0.0.1:0", "--speed", "4",
+         "--faults", "garbage=0.02,gaps=0.02,flags=0.02"],
+        cwd=tmp, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert sim.stdout is not None
+        url = sim.stdout.readline().strip()
+        assert url.startswith("socket://"), sim.stderr.read() if sim.poll() is not None else url
+        p = graspmap("live", "--port", url, "--continuous", "120", "--seconds", "8", "--headless",
+                     "--save", str(tmp / "live.rrd"), "--record", str(tmp / "session"),
+                     "--export", str(tmp / "live.npz"), "--no-progress", cwd=tmp)
+    finally:
+        sim.send_signal(signal.SIGINT)
+        try:
+            sim.wait(10)
+        except subprocess.TimeoutExpired:
+            sim.kill()
+    assert p.returncode == 0, p.stdout + p.stderr
+    return tmp, tmp / "session", p.stdout
+
+
+def test_live_against_simulate_with_faults(live_session: tuple[Path, Path, str]) -> None:
+    tmp, session, stdout = live_session
+    assert _summary_int(stdout, "occupied cells") > 0
+    chunks = _read(tmp / "live.rrd")
+    assert set(chunks) >= ISSUE4_PATHS
+    texts = [t[0] for ch in chunks["/log"] for t in ch.to_record_batch().column("TextLog:text")
+             .to_pylist()]
+    kinds = {m.group(1) for t in texts if (m := re.match(r"\[(\w+)\]", t))}
+    assert {"connected", "identity"} <= kinds
+    # every injected fault was seen and reported (2 % rates over ~2900 records)
+    assert {"frame_gap", "error_flag", "skipped_bytes"} <= kinds, kinds
+    assert re.search(r"dropped \{'flagged': [1-9]", stdout), stdout  # flagged records not mapped
+    assert (session / "samples.csv").stat().st_size > 0
+    assert (session / "session.toml").exists()
+
+
+def test_live_session_replayed_at_max_speed_is_bit_identical(
+        live_session: tuple[Path, Path, str]) -> None:
+    tmp, session, _ = live_session
+    p = graspmap("replay", str(session), "--speed", "max", "--headless", "--export",
+                 str(tmp / "replay.npz"), "--no-progress", cwd=tmp)
+    assert p.returncode == 0, p.stderr
+    live, replay = np.load(tmp / "live.npz"), np.load(tmp / "replay.npz")
+    assert live["occupied_count"] > 0
+    assert np.array_equal(live["probability"], replay["probability"])
+    assert live["probability"].tobytes() == replay["probability"].tobytes()
+    assert int(live["samples_used"]) == int(replay["samples_used"])
+
+
+def test_view_without_display_explains_and_serves_with_serve(tmp_path: Path) -> None:
+    import time
+    import urllib.request
+
+    rrd = tmp_path / "v.rrd"
+    # a tiny recording written through the app's own sink code
+    import argparse
+
+    from app.config import ExperimentConfig
+    from app.sinks import add_sink_args, open_output
+    from app.streaming import RerunStreamer, make_blueprint
+
+    ap = argparse.ArgumentParser()
+    add_sink_args(ap)
+    with open_output(ap.parse_args(["--save", str(rrd)]), make_blueprint(ExperimentConfig()),
+                     None) as out:
+        RerunStreamer(ExperimentConfig(), out.rec).log_static()
+    p = graspmap("view", str(rrd), cwd=tmp_path)
+    assert p.returncode == 2 and "--serve" in p.stderr
+    web = _free_port()
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    proc = subprocess.Popen([sys.executable, "-m", "app", "view", str(rrd), "--serve",
+                             "--grpc-port", "0", "--web-port", str(web)], cwd=tmp_path, env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stderr is not None
+        assert f"http://127.0.0.1:{web}/?url=" in proc.stderr.readline()
+        deadline, status = time.monotonic() + 30, None
+        while time.monotonic() < deadline and status is None:
+            try:
+                with urllib.request.urlopen(f"http://127.0.0.1:{web}/", timeout=2) as r:
+                    status = r.status
+            except OSError:
+                time.sleep(0.2)  # the viewer process is still starting: poll again
+        assert status == 200
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.mark.filterwarnings("ignore:RRD file has no footer")  # the CLI's own --save, cut by SIGINT
+def test_connect_streams_to_a_running_server(tmp_path: Path) -> None:
+    """`--connect URL` against `rerun --serve-grpc --save` (a stand-in for a running viewer)."""
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_pipeline import _write_csv
+
+    csv = _write_csv(tmp_path / "samples.csv", seconds=4.0)
+    port = _free_port()
+    got = tmp_path / "received.rrd"
+    server = subprocess.Popen([sys.executable, "-m", "rerun_cli", "--serve-grpc", "--bind",
+                               "127.0.0.1", "--port", str(port), "--save", str(got)],
+                              cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                              text=True)
+    try:
+        assert server.stderr is not None
+        for line in server.stderr:  # wait until it listens
+            if "Listening for gRPC" in line:
+                break
+        p = graspmap("replay", str(csv), "--speed", "max", "--connect",
+                     f"rerun+http://127.0.0.1:{port}/proxy", "--no-progress", cwd=tmp_path)
+        assert p.returncode == 0, p.stderr
+    finally:
+        server.send_signal(signal.SIGINT)
+        try:
+            server.wait(15)
+        except subprocess.TimeoutExpired:
+            server.kill()
+    paths = {ch.entity_path for ch in RrdReader(got).stream()}
+    assert paths >= ISSUE4_PATHS

@@ -1,0 +1,217 @@
+"""RerunStreamer and the sink flags: synthetic data -> .rrd -> read back with rerun.chunk.RrdReader.
+
+Checks every entity path of issue 4, both timelines, batching of samples and the blueprint.
+"""
+
+from __future__ import annotations
+
+import argparse
+import urllib.request
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rerun.chunk import RrdReader
+
+from app.config import ConfigError, ExperimentConfig
+from app.sinks import add_sink_args, open_output
+from app.streaming import (
+    MapSnapshot,
+    RerunStreamer,
+    make_blueprint,
+    probability_colours,
+)
+from devices.samples import DeviceEvent, SampleBatch
+
+ISSUE4_PATHS = {
+    "/world", "/world/workspace", "/world/fingers/thumb", "/world/fingers/index",
+    "/world/fingers/middle", "/world/map/occupied", "/world/centroid", "/world/centroid_path",
+    "/object", "/object/occupied", "/object/shell", "/plots/occupied_cells", "/plots/samples",
+    "/plots/centroid/x", "/plots/centroid/y", "/plots/centroid/z", "/log",
+}
+
+
+def _args(*argv: str) -> argparse.Namespace:
+    p = argparse.ArgumentParser()
+    add_sink_args(p)
+    return p.parse_args(list(argv))
+
+
+def _chunks(path: Path) -> dict[str, list]:
+    out: dict[str, list] = defaultdict(list)
+    for ch in RrdReader(path).stream():
+        out[ch.entity_path].append(ch)
+    return out
+
+
+def _synthetic_session(streamer: RerunStreamer, n_updates: int, rate_hz: float = 45.0,
+                       seed: int = 0) -> list[MapSnapshot]:
+    rng = np.random.default_rng(seed)
+    snaps = []
+    streamer.log_static()
+    streamer.log_event(DeviceEvent("connected", "virtual liberty", 0.0))
+    streamer.log_event(DeviceEvent("frame_gap", "frames 10..12 missing", 0.5))
+    per = int(rate_hz)
+    for u in range(1, n_updates + 1):
+        t = (u - 1) + np.arange(per) / per
+        st = np.tile([1, 2, 3], per // 3 + 1)[:per]
+        xyz = rng.uniform([25, -5, -20], [35, 5, -1], size=(per, 3))
+        streamer.log_samples(SampleBatch.from_arrays(t, st, xyz))
+        m = 5 + 3 * u
+        theta = np.linspace(0.1, 3.0, 4)
+        verts = np.stack([np.cos(theta), np.sin(theta), theta], axis=1).astype(np.float32)
+        snap = MapSnapshot(
+            update=u, t_s=float(u), occupied_ws_cm=rng.uniform(10, 20, size=(m, 3)),
+            occupied_probability=rng.uniform(0.7, 1.0, size=m),
+            centroid_ws_cm=np.array([17.5, 17.5, 25.0]) + 0.1 * u,
+            samples_total=per * u, samples_received=per * u,
+            shell_vertices_cm=verts, shell_triangles=np.array([[0, 1, 2], [1, 2, 3]]),
+        )
+        streamer.log_update(snap)
+        snaps.append(snap)
+    return snaps
+
+
+def test_every_entity_path_and_both_timelines(tmp_path: Path) -> None:
+    cfg = ExperimentConfig()
+    rrd = tmp_path / "s.rrd"
+    out = open_output(_args("--save", str(rrd)), make_blueprint(cfg), None)
+    with out:
+        streamer = RerunStreamer(cfg, out.rec, flush_s=1e9, flush_rows=10_000)
+        snaps = _synthetic_session(streamer, n_updates=4)
+        streamer.log_source_map("thumb", 4.0, 4, np.array([[1.0, 2.0, 3.0]]), np.array([0.9]))
+        streamer.log_object_pose(np.array([0.0, 1.0]), np.zeros((2, 3)),
+                                 np.array([[1.0, 0, 0, 0], [0.0, 0, 0, 1]]))
+        streamer.close()
+    chunks = _chunks(rrd)
+    assert set(chunks) >= ISSUE4_PATHS
+    assert {"/world/map/sources/thumb", "/world/object_pose"} <= set(chunks)
+    timelines = {name for cs in chunks.values() for ch in cs for name in ch.timeline_names}
+    assert {"sensor_time", "update"} <= timelines
+    # static parts are static, per-update parts carry both timelines
+    assert all(ch.is_static for ch in chunks["/world"])
+    assert all(ch.is_static for ch in chunks["/world/workspace"])
+    upd = [ch for ch in chunks["/world/map/occupied"] if not ch.is_static]
+    assert all({"sensor_time", "update"} <= set(ch.timeline_names) for ch in upd)
+    assert sum(ch.num_rows for ch in upd) == len(snaps)
+    # samples arrive as few send_columns chunks (one per finger here), each with many rows
+    thumb = [ch for ch in chunks["/world/fingers/thumb"] if not ch.is_static]
+    assert sum(ch.num_rows for ch in thumb) == 4 * 15
+    assert len(thumb) <= 4
+    assert all(ch.timeline_names == ["sensor_time"] for ch in thumb)
+    # the last update's occupied boxes are the last snapshot's cells
+    last = max(upd, key=lambda ch: ch.num_rows)
+    col = last.to_record_batch().column("Boxes3D:centers").to_pylist()
+    assert len(col[-1]) == snaps[-1].occupied_count
+    # the centroid path is incremental: one new two-point segment per update after the first
+    path_rows = [r for ch in chunks["/world/centroid_path"]
+                 for r in ch.to_record_batch().column("LineStrips3D:strips").to_pylist()]
+    assert len(path_rows) == len(snaps) - 1
+    assert all(len(r) == 1 and len(r[0]) == 2 for r in path_rows)
+    # the blueprint travels with the recording
+    assert RrdReader(rrd).blueprints()
+
+
+def test_text_log_levels_and_messages(tmp_path: Path) -> None:
+    cfg = ExperimentConfig()
+    rrd = tmp_path / "log.rrd"
+    with open_output(_args("--save", str(rrd)), make_blueprint(cfg), None) as out:
+        s = RerunStreamer(cfg, out.rec)
+        s.log_event(DeviceEvent("identity", "Liberty 240/8", 0.0))
+        s.log_event(DeviceEvent("link_lost", "socket closed", 2.0))
+        s.close()
+    rows = []
+    for ch in _chunks(rrd)["/log"]:
+        rb = ch.to_record_batch()
+        rows += list(zip(rb.column("TextLog:text").to_pylist(),
+                         rb.column("TextLog:level").to_pylist(), strict=True))
+    flat = [(t[0], lv[0]) for t, lv in rows]
+    assert ("[identity] Liberty 240/8", "INFO") in flat
+    assert ("[link_lost] socket closed", "ERROR") in flat
+
+
+def test_rrd_grows_linearly_with_updates(tmp_path: Path) -> None:
+    """Bytes per update stay flat: doubling the session roughly doubles the file, no more."""
+    cfg = ExperimentConfig()
+    sizes = []
+    for n in (20, 40):
+        rrd = tmp_path / f"lin{n}.rrd"
+        with open_output(_args("--save", str(rrd)), make_blueprint(cfg), None) as out:
+            s = RerunStreamer(cfg, out.rec)
+            _synthetic_session(s, n_updates=n)
+            s.close()
+        sizes.append(rrd.stat().st_size)
+    assert sizes[1] < 2.3 * sizes[0]
+
+
+def test_headless_without_save_logs_nothing(tmp_path: Path) -> None:
+    out = open_output(_args("--headless"), make_blueprint(ExperimentConfig()), tmp_path)
+    assert out.rec is None
+    s = RerunStreamer(ExperimentConfig(), out.rec)
+    assert not s.enabled
+    _synthetic_session(s, n_updates=2)  # every call is a no-op
+    s.close()
+    out.shutdown()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_no_display_saves_into_session_dir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    with open_output(_args(), make_blueprint(ExperimentConfig()), tmp_path) as out:
+        assert out.save_path == tmp_path / "session.rrd"
+        assert any("no display" in m for m in out.messages)
+        RerunStreamer(ExperimentConfig(), out.rec).log_static()
+    assert "/world/workspace" in _chunks(tmp_path / "session.rrd")
+    with pytest.raises(ConfigError, match="no display"):
+        open_output(_args(), make_blueprint(ExperimentConfig()), None)
+
+
+def test_save_needs_rrd_suffix(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match=r"\.rrd"):
+        open_output(_args("--save", str(tmp_path / "x.txt")), make_blueprint(ExperimentConfig()),
+                    None)
+
+
+def test_probability_colours_ramp() -> None:
+    c = probability_colours(np.array([0.7, 0.85, 1.0, 0.2]), 0.7)
+    assert c.shape == (4, 4) and c.dtype == np.uint8
+    assert tuple(c[0, :3]) == (255, 230, 80)
+    assert tuple(c[2, :3]) == (130, 0, 30)
+    assert tuple(c[3]) == tuple(c[0])  # clipped below the threshold
+    assert (c[:, 3] == 255).all()
+
+
+def test_blueprint_trails_for_each_finger_and_time_panel(tmp_path: Path) -> None:
+    cfg = ExperimentConfig(fingers={1: "thumb", 4: "ring"})
+    rbl = tmp_path / "bp.rbl"
+    make_blueprint(cfg).save("graspmap", rbl)
+    reader = RrdReader(rbl)
+    overrides: set[str] = set()
+    timeline = None
+    for ch in reader.stream(store=reader.blueprints()[0]):
+        rb = ch.to_record_batch()
+        if "VisibleTimeRanges:ranges" in rb.schema.names and "/overrides/" in ch.entity_path:
+            overrides.add(ch.entity_path.split("/overrides/")[1].removesuffix("/visualizers"))
+        if ch.entity_path == "/time_panel":
+            timeline = rb.column("TimePanelBlueprint:timeline").to_pylist()[0]
+    assert overrides == {"world/fingers/thumb", "world/fingers/ring", "world/centroid_path"}
+    assert timeline == ["sensor_time"]
+
+
+def test_serve_prints_a_working_web_viewer_address(tmp_path: Path) -> None:
+    rrd = tmp_path / "served.rrd"
+    out = open_output(_args("--serve", "--grpc-port", "0", "--web-port", "0", "--save", str(rrd)),
+                      make_blueprint(ExperimentConfig()), None)
+    try:
+        assert out.web_url is not None and out.serving
+        assert any(out.web_url in m for m in out.messages)
+        with urllib.request.urlopen(out.web_url, timeout=10) as resp:
+            assert resp.status == 200
+            assert b"<html" in resp.read(4096).lower()
+        RerunStreamer(ExperimentConfig(), out.rec).log_static()
+        out.close()  # flushes; the server keeps running for late viewers
+    finally:
+        out.shutdown()
+    assert "/world/workspace" in _chunks(rrd)  # footer written at shutdown: readable
