@@ -165,15 +165,18 @@ def shipped_samples() -> list[Path]:
     return sorted(p for p in rec.glob("sample*") if p.is_dir() or p.suffix == ".csv")
 
 
-@pytest.mark.skipif(not shipped_samples(), reason="no shipped sample in recordings/ yet")
 def test_map_on_the_shipped_sample(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    sample = shipped_samples()[0]
+    samples = shipped_samples()
+    assert samples, "recordings/ must ship a sample session (sample-*)"
+    sample = samples[0]
     out = tmp_path / "sample.npz"
     assert main(["map", str(sample), "--export", str(out), "--no-progress"]) == 0
     text = capsys.readouterr().out
-    assert "samples read:" in text
+    csv = sample / "samples.csv" if sample.is_dir() else sample
+    rows = len(csv.read_text().splitlines()) - 1
+    assert f"samples read: {rows}\n" in text
     with np.load(out) as z:
-        assert int(z["samples_used"]) > 0
+        assert 0.9 * rows < int(z["samples_used"]) <= rows  # the reach starts outside the workspace
         assert int(z["occupied_count"]) > 0
         assert np.isfinite(z["centroid_cm"]).all()
 
