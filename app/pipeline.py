@@ -15,16 +15,20 @@ from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from app.config import ConfigError, ExperimentConfig
-from app.preprocess import SamplePreprocessor
+from app.preprocess import Prepared, SamplePreprocessor
 from app.streaming import MapSnapshot, RerunStreamer
 from devices.samples import DeviceEvent, SampleBatch
-from mapping.grid import GridSpec, ProbabilisticMap
+from mapping.grid import GridSpec, ProbabilisticMap, UpdateStats
 from mapping.sensor_models import make_model
+
+if TYPE_CHECKING:
+    from mapping.fusion import FusedMap
+    from mapping.shape import ShapeReport
 
 log = logging.getLogger(__name__)
 
@@ -39,6 +43,12 @@ SHELL_N_THETA = 24
 SHELL_N_PHI = 48
 #: Batches the acquisition queue holds before the producer has to drop (it reports queue_full).
 QUEUE_MAX = 10_000
+#: Intermediate shape measurements take at most this fraction of the mapping loop's wall time
+#: (`mapping.shape.measure` costs 0.3 s on a paper-model map, ~1 s on a dense decay map).
+SHAPE_MAX_LOAD = 0.05
+#: Most object poses streamed per device second (`world/object_pose` is for the eye; at 240 Hz every
+#: pose would cost about as much file as the finger samples).
+POSE_STREAM_HZ = 30.0
 
 
 @dataclass(frozen=True)
@@ -76,6 +86,8 @@ class SessionResult:
     error: BaseException | None = None
     export_path: Path | None = None
     session_dir: Path | None = None
+    shape: ShapeReport | None = None  # mapping.shape.measure of the final map (workspace frame)
+    sources: dict[str, int] = field(default_factory=dict)  # occupied cells per fusion source
 
 
 class Session:
@@ -96,6 +108,16 @@ class Session:
     shell: stream the spherical shell mesh (`object/shell`), recomputed when `shell_period_s` of
         device time has passed since the last one, and at the final update (it costs ~40 ms and
         ~40 kB per mesh, so not on every update of a fast interval).
+    fuse_cloud: a depth-camera cloud (PLY / .npy, see app.fusion_cli) loaded at start: the session
+        keeps a local map per finger plus vision, and the map streamed and exported is their fusion;
+        each source is streamed under `world/map/sources/<name>` (issue 5).
+    per_finger_maps: the same local maps per finger without a cloud (the fused map then equals the
+        plain map bit for bit); a source is re-streamed only at updates that changed it.
+    shape_period_s: measure the shape (`mapping.shape.measure`, 0.3-1 s) and stream `object/fit`
+        every this many device seconds, at most once per this many wall seconds and within
+        SHAPE_MAX_LOAD of the wall time (a fast replay does not spend its time fitting), only when
+        streaming; None: at the end only. The final map is always measured: `SessionResult.shape`,
+        the summary and the export use that one report.
     """
 
     def __init__(
@@ -113,6 +135,9 @@ class Session:
         progress_period_s: float = 0.5,
         shell: bool = True,
         shell_period_s: float = 5.0,
+        fuse_cloud: str | Path | None = None,
+        per_finger_maps: bool = False,
+        shape_period_s: float | None = 10.0,
         reconnect: bool = True,
         stop_event: threading.Event | None = None,
     ) -> None:
@@ -138,14 +163,41 @@ class Session:
         self.reconnect = reconnect
         self.stop_event = stop_event or threading.Event()
         self.spec = GridSpec(tuple(cfg.origin_cm), cfg.side_cm, cfg.cell_cm)  # type: ignore[arg-type]
-        self.map = ProbabilisticMap(self.spec, make_model(cfg.sensor_model, cfg.sigma_cm, cfg.p_hit),
-                                    cfg.threshold)
+        #: the local maps per source when fusing (issue 5), else None
+        self.fusion: FusedMap | None = None
+        self._dirty_sources: set[str] = set()  # sources changed since they were last streamed
+        if fuse_cloud is not None or per_finger_maps:
+            from app.fusion_cli import build_fused_map, grid_spec, source_models
+            from mapping.fusion import VISION, FusedMap
+
+            if fuse_cloud is not None:
+                self.fusion = build_fused_map(cfg, cloud_path=fuse_cloud)
+                self._dirty_sources.add(VISION)
+            else:
+                self.fusion = FusedMap(grid_spec(cfg), cfg.threshold, source_models(cfg, vision=False))
+            #: the map that is streamed and exported: the fusion of the sources
+            self.map = self.fusion.fused()
+        else:
+            self.map = ProbabilisticMap(self.spec, make_model(cfg.sensor_model, cfg.sigma_cm,
+                                                              cfg.p_hit), cfg.threshold)
+        #: finger samples inserted / outside the workspace / non-finite (a fused map does not count)
+        self.mapped = UpdateStats(0, 0, 0)
         self.pre = SamplePreprocessor(cfg)
+        self.shape_period_s = None if shape_period_s is None else float(shape_period_s)
+        self._last_shape_t = 0.0  # device time of the last shape measurement
+        self._last_shape_wall = -math.inf
+        self._last_shape_occupied = -1
+        self._shape_cost_s = 0.0  # wall seconds the last measurement took
+        self.shape_report: ShapeReport | None = None
+        # object poses waiting for the next update (t_s (R,), translation (R, 3), quat_wxyz (R, 4))
+        self._poses: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self._pose_next_t = -math.inf
         #: (update, t_s, centroid_ws_cm (3,)) per update, bounded.
         self.centroid_history: deque[tuple[int, float, np.ndarray]] = deque(maxlen=HISTORY_MAX)
         self.queue: queue.Queue[Any] = queue.Queue(maxsize=QUEUE_MAX)
         self.result = SessionResult()
-        self._pending: list[tuple[np.ndarray, np.ndarray]] = []  # (t_s, xyz) waiting for an update
+        #: (t_s (N,), xyz (N, 3), station (N,)) of mapped samples waiting for their update
+        self._pending: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         self._k = 1  # index of the next interval boundary, at k * interval_s
         self._t_last = 0.0  # newest device time taken into the session
         self._t_seen = 0.0  # newest device time received (may pass --seconds)
@@ -231,12 +283,35 @@ class Session:
         self._t_last = max(self._t_last, float(np.max(batch.t_s)))
         prep = self.pre.process(batch)
         res.finger_samples += len(prep.fingers)
+        self.streamer.log_samples(prep.fingers)
+        self._take_prepared(prep)
+
+    def _take_prepared(self, prep: Prepared) -> None:
+        """Count what was dropped, keep the mapped samples (with their stations) and object poses."""
+        res = self.result
         for k, v in prep.dropped.items():
             res.dropped[k] = res.dropped.get(k, 0) + int(v)
-        self.streamer.log_samples(prep.fingers)
         if len(prep.map_t_s):
             self._pending.append((np.asarray(prep.map_t_s, dtype=np.float64),
-                                  np.asarray(prep.map_xyz_cm, dtype=np.float64)))
+                                  np.asarray(prep.map_xyz_cm, dtype=np.float64).reshape(-1, 3),
+                                  np.asarray(prep.map_station, dtype=np.int64)))
+        if prep.object_pose is not None and self.streamer.enabled:
+            self._keep_poses(prep)
+
+    def _keep_poses(self, prep: Prepared) -> None:
+        """Object poses for `world/object_pose`, at most POSE_STREAM_HZ per device second."""
+        pose = prep.object_pose
+        assert pose is not None
+        t = np.asarray(prep.object_pose_t_s, dtype=np.float64).reshape(-1)
+        keep = np.zeros(t.shape[0], dtype=bool)
+        for i, ti in enumerate(t):  # a few hundred per second at most
+            if ti >= self._pose_next_t:
+                keep[i] = True
+                self._pose_next_t = ti + 1.0 / POSE_STREAM_HZ
+        if keep.any():
+            trans = np.asarray(pose.translation_cm, dtype=np.float64).reshape(-1, 3)
+            quat = np.asarray(pose.quat_wxyz(), dtype=np.float64).reshape(-1, 4)
+            self._poses.append((t[keep], trans[keep], quat[keep]))
 
     def _take_event(self, event: DeviceEvent) -> None:
         res = self.result
@@ -267,23 +342,23 @@ class Session:
 
     def _update(self, before_s: float | None, t_s: float, final: bool = False) -> None:
         """Insert pending samples with t < before_s (all when None), then stream the state."""
-        take: list[np.ndarray] = []
-        keep: list[tuple[np.ndarray, np.ndarray]] = []
-        for t, xyz in self._pending:
+        take: list[tuple[np.ndarray, np.ndarray]] = []
+        keep: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        for t, xyz, st in self._pending:
             if before_s is None:
-                take.append(xyz)
+                take.append((xyz, st))
                 continue
             m = t < before_s
             if m.all():
-                take.append(xyz)
+                take.append((xyz, st))
             elif m.any():
-                take.append(xyz[m])
-                keep.append((t[~m], xyz[~m]))
+                take.append((xyz[m], st[m]))
+                keep.append((t[~m], xyz[~m], st[~m]))
             else:
-                keep.append((t, xyz))
+                keep.append((t, xyz, st))
         self._pending = keep
         if take:
-            self.map.update(np.concatenate(take))
+            self._insert(np.concatenate([x for x, _ in take]), np.concatenate([s for _, s in take]))
         res = self.result
         res.updates += 1
         centroid = self.map.centroid_ws_cm()
@@ -293,14 +368,76 @@ class Session:
         if self.shell and due and self.streamer.enabled and np.all(np.isfinite(centroid)):
             verts, tris = self._shell(centroid)
             self._last_shell_t = t_s
+        self._stream_poses()
         self.streamer.log_update(MapSnapshot(
             update=res.updates, t_s=float(t_s),
             occupied_ws_cm=self.map.occupied_centres_ws_cm(),
             occupied_probability=self.map.occupied_probability(),
-            centroid_ws_cm=centroid, samples_total=int(self.map.samples_used),
+            centroid_ws_cm=centroid, samples_total=int(self.mapped.used),
             samples_received=res.finger_samples,
             shell_vertices_cm=verts, shell_triangles=tris,
         ))
+        self._stream_sources(float(t_s), res.updates, final)
+        if final:
+            self.shape_report = self._measure()
+            self.streamer.log_shape(self.shape_report, centroid, float(t_s), res.updates, final=True)
+        elif self._shape_due(float(t_s)):
+            self.streamer.log_shape(self._measure(), centroid, float(t_s), res.updates)
+            self._last_shape_t = float(t_s)
+
+    def _insert(self, xyz: np.ndarray, station: np.ndarray) -> None:
+        """(N, 3) tracker cm samples into the map (or into their fingers' local maps when fusing)."""
+        if self.fusion is not None:
+            from app.fusion_cli import update_fingers
+
+            st = update_fingers(self.fusion, self.cfg, xyz, station)
+            self._dirty_sources.update(self.cfg.finger_name(s) for s in np.unique(station))
+        else:
+            st = self.map.update(xyz)
+        m = self.mapped
+        self.mapped = UpdateStats(m.used + st.used, m.outside + st.outside, m.nonfinite + st.nonfinite)
+
+    def _stream_poses(self) -> None:
+        if not self._poses:
+            return
+        t = np.concatenate([p[0] for p in self._poses])
+        self.streamer.log_object_pose(t, np.concatenate([p[1] for p in self._poses]),
+                                      np.concatenate([p[2] for p in self._poses]))
+        self._poses = []
+
+    def _stream_sources(self, t_s: float, update: int, final: bool) -> None:
+        """Each changed fusion source's local map under `world/map/sources/<name>` (all at the end)."""
+        if self.fusion is None or not self.streamer.enabled:
+            return
+        from app.fusion_cli import source_cells
+
+        for name in self.fusion.names:
+            if final or name in self._dirty_sources:
+                self.streamer.log_source_map(name, t_s, update, *source_cells(self.fusion, name))
+        self._dirty_sources.clear()
+
+    def _shape_due(self, t_s: float) -> bool:
+        """An intermediate shape measurement: streaming, the period passed (device and wall), and
+        the occupied set has changed size since the last one."""
+        if self.shape_period_s is None or not self.streamer.enabled:
+            return False
+        now = time.monotonic()
+        wall_gap = max(self.shape_period_s, self._shape_cost_s / SHAPE_MAX_LOAD)
+        if t_s - self._last_shape_t < self.shape_period_s - 1e-9 or now - self._last_shape_wall < wall_gap:
+            return False
+        if self.map.occupied_count == self._last_shape_occupied:
+            return False
+        self._last_shape_wall = now
+        return True
+
+    def _measure(self) -> ShapeReport:
+        from mapping.shape import measure
+
+        self._last_shape_occupied = self.map.occupied_count
+        t0 = time.monotonic()
+        report = measure(self.map)
+        self._shape_cost_s = time.monotonic() - t0
+        return report
 
     def _shell(self, centroid_ws_cm: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None]:
         """The spherical shell mesh (object frame cm) of the current map, or (None, None)."""
@@ -345,10 +482,13 @@ class Session:
         if res.error is None and acq is not None and getattr(acq, "error", None) is not None:
             res.error = acq.error
             res.ended_by = "error"
-        res.samples_used = int(self.map.samples_used)
-        res.samples_outside = int(self.map.samples_outside)
-        res.samples_nonfinite = int(self.map.samples_nonfinite)
+        res.samples_used = int(self.mapped.used)
+        res.samples_outside = int(self.mapped.outside)
+        res.samples_nonfinite = int(self.mapped.nonfinite)
         res.occupied_count = int(self.map.occupied_count)
+        res.shape = self.shape_report
+        if self.fusion is not None:
+            res.sources = {n: int(self.fusion.local(n).occupied_count) for n in self.fusion.names}
         res.centroid_ws_cm = self.map.centroid_ws_cm()
         res.sensor_s = self._t_last
         res.wall_s = time.monotonic() - t0
@@ -368,7 +508,9 @@ class Session:
             self.recorder.close()
 
     def _final_update(self) -> None:
-        # every sample left (including those past the last boundary) goes into the final update
+        # the finger samples still waiting for a reference sample, then every sample left
+        # (including those past the last boundary) go into the final update
+        self._take_prepared(self.pre.flush())
         self._update(before_s=None, t_s=self._t_last, final=True)
         res = self.result
         why = res.ended_by or "end"
@@ -382,8 +524,13 @@ class Session:
             return
         from app.export import export_npz
 
-        export_npz(self.export, self.map, centroid_history=self.centroid_history,
-                   threshold=self.cfg.threshold)
+        extra: dict[str, Any] = {}
+        if self.fusion is not None:
+            extra["sources"] = np.array(self.fusion.names)
+        # the shape report of the final update: measured once, the same numbers as the summary
+        export_npz(self.export, self.map, samples_used=self.mapped.used, extra=extra,
+                   centroid_history=self.centroid_history, threshold=self.cfg.threshold,
+                   shape=self.shape_report)
 
     def _close_streamer(self) -> None:
         self.streamer.close()

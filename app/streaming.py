@@ -8,6 +8,7 @@ from __future__ import annotations
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import rerun as rr
@@ -15,6 +16,10 @@ import rerun.blueprint as rrb
 
 from app.config import ExperimentConfig
 from devices.samples import DeviceEvent, SampleBatch
+from mapping.transforms import quat_xyzw_from_wxyz
+
+if TYPE_CHECKING:
+    from mapping.shape import ShapeReport
 
 #: Timelines: the device clock (duration since session start) and the map update number.
 SENSOR_TIME = "sensor_time"
@@ -32,6 +37,8 @@ OBJECT_POSE = "world/object_pose"
 OBJECT = "object"
 OBJECT_OCCUPIED = "object/occupied"
 OBJECT_SHELL = "object/shell"
+OBJECT_FIT = "object/fit"
+OBJECT_FIT_SUMMARY = "object/fit/summary"
 PLOT_OCCUPIED = "plots/occupied_cells"
 PLOT_SAMPLES = "plots/samples"
 PLOT_CENTROID = "plots/centroid"
@@ -39,6 +46,10 @@ LOG = "log"
 
 #: Seconds of finger trail the default blueprint shows behind the time cursor.
 TRAIL_S = 3.0
+#: Length (cm) of the axes drawn at `world/object_pose` (with a reference station).
+POSE_AXIS_CM = 5.0
+#: Rings of latitude of the streamed superquadric mesh (`object/fit`; 2n meridians).
+FIT_MESH_N = 20
 
 # Finger colours (RGBA), cycled by finger order: cool hues only, so that warm pixels in the
 # viewer are occupied cells (the browser test relies on it).
@@ -150,6 +161,9 @@ class RerunStreamer:
                     static=True)
         rec.log(CENTROID, rr.Points3D.from_fields(colors=[[20, 20, 20, 255]], radii=[0.6]),
                 static=True)
+        if self.cfg.reference_station is not None:
+            # the moving object's frame is drawn as axes; its pose is logged per sample
+            rec.log(OBJECT_POSE, rr.TransformAxes3D(axis_length=POSE_AXIS_CM), static=True)
         for axis, colour in zip("xyz", ([220, 60, 60], [60, 180, 60], [60, 90, 230]), strict=True):
             rec.log(f"{PLOT_CENTROID}/{axis}", rr.SeriesLines(colors=[colour], names=[axis]),
                     static=True)
@@ -241,9 +255,24 @@ class RerunStreamer:
             return
         self._set_time(t_s, update)
         centres = np.asarray(occupied_ws_cm, dtype=np.float64).reshape(-1, 3) + self.origin_cm
+        # a colour per source (a finger's own, grey for vision), darker where P is higher: the
+        # sources tab shows who found which cell
+        p = np.asarray(probability, dtype=np.float64).reshape(-1)
+        shade = 1.0 - 0.5 * np.clip((p - self.cfg.threshold) / max(1e-9, 1.0 - self.cfg.threshold),
+                                    0.0, 1.0)
+        colours = np.empty((p.shape[0], 4), dtype=np.uint8)
+        colours[:, :3] = np.round(self._source_rgb(name)[None, :] * shade[:, None]).astype(np.uint8)
+        colours[:, 3] = 255
         self.rec.log(f"{SOURCES}/{name}", rr.Boxes3D(
-            centers=centres, half_sizes=[[self.cfg.cell_cm / 2.0] * 3],
-            colors=probability_colours(probability, self.cfg.threshold), fill_mode="solid"))
+            centers=centres, half_sizes=[[self.cfg.cell_cm / 2.0] * 3], colors=colours,
+            fill_mode="solid"))
+
+    def _source_rgb(self, name: str) -> np.ndarray:
+        """(3,) float RGB of a fusion source: the finger's trail colour, grey for anything else."""
+        for i, (_st, finger) in enumerate(sorted(self._names.items())):
+            if finger == name:
+                return _FINGER_COLOURS[i % len(_FINGER_COLOURS), :3].astype(np.float64)
+        return np.array([170.0, 170.0, 170.0])
 
     def log_object_pose(self, t_s: np.ndarray, translation_cm: np.ndarray,
                         quat_wxyz: np.ndarray) -> None:
@@ -255,14 +284,46 @@ class RerunStreamer:
         if self.rec is None:
             return
         t = np.asarray(t_s, dtype=np.float64).reshape(-1)
+        if t.size == 0:
+            return
         q = np.asarray(quat_wxyz, dtype=np.float64).reshape(-1, 4)
         self.rec.send_columns(
             OBJECT_POSE,
             indexes=[rr.TimeColumn(SENSOR_TIME, duration=t)],
             columns=rr.Transform3D.columns(
                 translation=np.asarray(translation_cm, dtype=np.float64).reshape(-1, 3),
-                quaternion=q[:, [1, 2, 3, 0]]),
+                quaternion=quat_xyzw_from_wxyz(q).reshape(-1, 4)),
         )
+
+    def log_shape(self, report: ShapeReport, centroid_ws_cm: np.ndarray, t_s: float, update: int,
+                  *, final: bool = False) -> None:
+        """The measured shape (issue 6): `object/fit` (superquadric Mesh3D, object frame) and its
+        numbers as `object/fit/summary` (TextDocument); at the final update also as `log` lines.
+
+        report: `mapping.shape.measure` of the map (workspace frame); centroid_ws_cm: (3,) the map's
+        centroid, the origin of the object frame (as for `object/occupied`).
+        """
+        rec = self.rec
+        if rec is None:
+            return
+        from mapping.shape import superquadric_mesh
+
+        self._set_time(t_s, update)
+        c_ws = np.asarray(centroid_ws_cm, dtype=np.float64).reshape(3)
+        if report.superquadric is not None and np.all(np.isfinite(c_ws)):
+            verts, tris = superquadric_mesh(report.superquadric, FIT_MESH_N)
+            # an accepted fit in green, one the measurement did not trust in grey
+            colour = [80, 200, 120, 110] if report.fit_accepted else [150, 150, 150, 90]
+            rec.log(OBJECT_FIT, rr.Mesh3D(vertex_positions=(verts - c_ws).astype(np.float32),
+                                          triangle_indices=np.asarray(tris, dtype=np.uint32),
+                                          albedo_factor=colour))
+        else:
+            rec.log(OBJECT_FIT, rr.Clear(recursive=False))
+        lines = report.summary_lines()
+        rec.log(OBJECT_FIT_SUMMARY, rr.TextDocument("\n".join(lines)))
+        if final:
+            for line in lines:
+                rec.log(LOG, rr.TextLog(f"[shape] {line}", level="INFO"))
 
     # ------------------------------------------------------------------ events
     def log_event(self, event: DeviceEvent, t_s: float | None = None) -> None:
@@ -323,17 +384,29 @@ def make_blueprint(cfg: ExperimentConfig, *, trail_s: float = TRAIL_S,
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(
-                rrb.Spatial3DView(name="world (tracker frame)", origin=f"/{WORLD}",
-                                  overrides=overrides),  # type: ignore[arg-type]
+                rrb.Tabs(
+                    # the fused (or only) map; the per-source local maps would hide it
+                    rrb.Spatial3DView(name="world (tracker frame)", origin=f"/{WORLD}",
+                                      contents=["$origin/**", f"- /{SOURCES}/**"],
+                                      overrides=overrides),  # type: ignore[arg-type]
+                    # issue 5: each source's local map (fingers, vision) beside the fused one
+                    rrb.Spatial3DView(name="sources (local maps)", origin=f"/{WORLD}",
+                                      contents=["$origin/**", f"- /{OCCUPIED}"],
+                                      overrides=overrides),  # type: ignore[arg-type]
+                    active_tab=0,
+                ),
                 rrb.TextLogView(name="events", origin=f"/{LOG}"),
                 row_shares=[3, 1],
             ),
             rrb.Vertical(
-                rrb.Spatial3DView(name="object (centroid frame)", origin=f"/{OBJECT}"),
+                rrb.Spatial3DView(name="object (centroid frame)", origin=f"/{OBJECT}",
+                                  contents=["$origin/**", f"/{OBJECT_OCCUPIED}", f"/{OBJECT_SHELL}",
+                                            f"/{OBJECT_FIT}"]),
+                rrb.TextDocumentView(name="shape", origin=f"/{OBJECT_FIT_SUMMARY}"),
                 rrb.TimeSeriesView(name="occupied cells", origin=f"/{PLOT_OCCUPIED}"),
                 rrb.TimeSeriesView(name="samples mapped", origin=f"/{PLOT_SAMPLES}"),
                 rrb.TimeSeriesView(name="centroid (workspace cm)", origin=f"/{PLOT_CENTROID}"),
-                row_shares=[3, 1, 1, 1],
+                row_shares=[3, 1, 1, 1, 1],
             ),
             column_shares=[3, 2],
         ),

@@ -97,6 +97,15 @@ def test_demo_headless_to_rrd_and_export(tmp_path: Path) -> None:
     assert rows / len(thumb) >= 5
     assert (tmp_path / "session" / "samples.csv").exists()
     assert (tmp_path / "session" / "raw.bin").stat().st_size > 0
+    # issue 6: the shape, measured once at the end, in the summary, the export and the .rrd
+    assert "shape: " in p.stdout and "stray cells removed" in p.stdout
+    assert export["extent_cm"].shape == (3,) and np.all(export["extent_cm"] > 0)
+    axes = export["principal_axes"]
+    assert axes.shape == (3, 3)
+    np.testing.assert_allclose(axes @ axes.T, np.eye(3), atol=1e-9)
+    assert {"/object/fit", "/object/fit/summary"} <= set(chunks)
+    fit = [ch for ch in chunks["/object/fit"] if not ch.is_static]
+    assert fit and len(_last_row(fit, "update", "Mesh3D:vertex_positions")) > 100
 
 
 @pytest.fixture(scope="module")
@@ -234,3 +243,68 @@ def test_connect_streams_to_a_running_server(tmp_path: Path) -> None:
             server.kill()
     paths = {ch.entity_path for ch in RrdReader(got).stream()}
     assert paths >= ISSUE4_PATHS
+
+
+def _chamfer_and_gap(a: np.lib.npyio.NpzFile, b: np.lib.npyio.NpzFile) -> tuple[float, float]:
+    """(Chamfer distance between occupied cell centres, centroid gap) of two exports, cm."""
+    from mapping.metrics import chamfer_cm
+
+    cell = float(a["cell_cm"])
+    ca, cb = (a["occupied_ijk"] + 0.5) * cell, (b["occupied_ijk"] + 0.5) * cell
+    return chamfer_cm(ca, cb), float(np.linalg.norm(a["centroid_cm"] - b["centroid_cm"]))
+
+
+@pytest.fixture(scope="module")
+def moving_pair(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """`graspmap demo --seed 3 --contact` with and without `--moving` (decay model, 240 Hz, 45 s)."""
+    tmp = tmp_path_factory.mktemp("moving")
+    common = ("--seed", "3", "--continuous", "240", "--speed", "20", "--seconds", "45", "--contact",
+              "--sensor-model", "decay", "--headless", "--no-progress")
+    for name, extra in (("fixed", ()), ("moving", ("--moving",))):
+        p = graspmap("demo", *common, *extra, "--save", str(tmp / f"{name}.rrd"),
+                     "--export", str(tmp / f"{name}.npz"), "--record", str(tmp / name), cwd=tmp)
+        assert p.returncode == 0, p.stdout + p.stderr
+        assert re.search(r"dropped \{'no_contact': [1-9]", p.stdout), p.stdout  # the reach
+    return tmp
+
+
+def test_demo_moving_maps_where_the_fixed_demo_does(moving_pair: Path) -> None:
+    tmp = moving_pair
+    fixed, moving = np.load(tmp / "fixed.npz"), np.load(tmp / "moving.npz")
+    cell = float(fixed["cell_cm"])
+    ch, gap = _chamfer_and_gap(fixed, moving)
+    print(f"decay: Chamfer {ch:.3f} cm, centroid gap {gap:.3f} cm, cells "
+          f"{int(fixed['occupied_count'])}/{int(moving['occupied_count'])}")
+    # as tests/test_object_frame.py: both criteria on the decay map (the paper model's own noise
+    # floor puts its centroid gap near half a cell even between two fixed runs)
+    assert ch < cell and gap < cell
+    # the object really moved in the .rrd: world/object_pose slides by centimetres
+    chunks = _read(tmp / "moving.rrd")
+    trans = np.array([r[0] for ch_ in chunks["/world/object_pose"] if not ch_.is_static
+                      for r in ch_.to_record_batch().column("Transform3D:translation").to_pylist()])
+    assert len(trans) > 100
+    assert np.linalg.norm(trans - trans[0], axis=1).max() > 2.0
+    assert "/world/object_pose" not in _read(tmp / "fixed.rrd")
+
+
+def test_replays_honour_the_recorded_reference_station(moving_pair: Path) -> None:
+    """The recordings replayed with the seed's paper model: session.toml brings reference_station
+    and contact; a --config without the reference station gives the uncorrected, smeared map."""
+    tmp = moving_pair
+    for name in ("fixed", "moving"):
+        p = graspmap("replay", str(tmp / name), "--speed", "max", "--headless", "--no-progress",
+                     "--sensor-model", "paper", "--export", str(tmp / f"{name}-paper.npz"), cwd=tmp)
+        assert p.returncode == 0, p.stdout + p.stderr
+    fixed, moving = np.load(tmp / "fixed-paper.npz"), np.load(tmp / "moving-paper.npz")
+    cell = float(fixed["cell_cm"])
+    ch, gap = _chamfer_and_gap(fixed, moving)
+    print(f"paper: Chamfer {ch:.3f} cm, centroid gap {gap:.3f} cm")
+    assert ch < cell
+    (tmp / "no-reference.toml").write_text('contact = "stylus"\nsensor_model = "decay"\n')
+    p = graspmap("replay", str(tmp / "moving"), "--speed", "max", "--headless", "--no-progress",
+                 "--config", str(tmp / "no-reference.toml"), "--export", str(tmp / "raw.npz"),
+                 cwd=tmp)
+    assert p.returncode == 0, p.stdout + p.stderr
+    ch_raw, gap_raw = _chamfer_and_gap(np.load(tmp / "fixed.npz"), np.load(tmp / "raw.npz"))
+    print(f"uncorrected (decay): Chamfer {ch_raw:.3f} cm, centroid gap {gap_raw:.3f} cm")
+    assert ch_raw > 2 * cell  # the check can fail: without the reference station it does

@@ -215,3 +215,51 @@ def test_serve_prints_a_working_web_viewer_address(tmp_path: Path) -> None:
     finally:
         out.shutdown()
     assert "/world/workspace" in _chunks(rrd)  # footer written at shutdown: readable
+
+
+def test_object_pose_goes_out_as_x_y_z_w(tmp_path: Path) -> None:
+    """A 90 deg turn about +Z, scalar first (w, x, y, z), reaches Rerun scalar last (issue 5)."""
+    cfg = ExperimentConfig(reference_station=4, orientation=True)
+    rrd = tmp_path / "pose.rrd"
+    h = np.sqrt(0.5)
+    with open_output(_args("--save", str(rrd)), make_blueprint(cfg), None) as out:
+        s = RerunStreamer(cfg, out.rec)
+        s.log_static()
+        s.log_object_pose(np.array([0.0, 0.5]), np.array([[0.0, 0.0, 0.0], [1.0, 2.0, 3.0]]),
+                          np.array([[1.0, 0.0, 0.0, 0.0], [h, 0.0, 0.0, h]]))
+        s.close()
+    chunks = _chunks(rrd)
+    assert any(ch.is_static for ch in chunks["/world/object_pose"])  # the axes
+    temporal = [ch for ch in chunks["/world/object_pose"] if not ch.is_static]
+    rb = temporal[0].to_record_batch()
+    quats = [r[0] for r in rb.column("Transform3D:quaternion").to_pylist()]
+    np.testing.assert_allclose(quats, [[0.0, 0.0, 0.0, 1.0], [0.0, 0.0, h, h]], atol=1e-6)
+    assert [r[0] for r in rb.column("Transform3D:translation").to_pylist()][1] == [1.0, 2.0, 3.0]
+
+
+def test_shape_fit_mesh_and_summary(tmp_path: Path) -> None:
+    """`object/fit` is the superquadric relative to the map centroid; its numbers as text (issue 6)."""
+    from mapping.shape import measure, superquadric_mesh
+
+    cfg = ExperimentConfig()
+    rng = np.random.default_rng(2)
+    # cell centres on a 4 x 4 x 8 cm box's surface, workspace frame
+    d = rng.normal(size=(4000, 3))
+    d /= np.abs(d).max(axis=1, keepdims=True)
+    cells = np.unique(np.round((np.array([17.5, 17.5, 20.0]) + d * [2.0, 2.0, 4.0]) / 0.5 - 0.5), axis=0)
+    report = measure((cells + 0.5) * 0.5, cell_cm=0.5)
+    assert report.superquadric is not None
+    centroid = np.array([17.0, 18.0, 19.5])
+    rrd = tmp_path / "fit.rrd"
+    with open_output(_args("--save", str(rrd)), make_blueprint(cfg), None) as out:
+        s = RerunStreamer(cfg, out.rec)
+        s.log_shape(report, centroid, 3.0, 2, final=True)
+        s.close()
+    chunks = _chunks(rrd)
+    verts = chunks["/object/fit"][-1].to_record_batch().column("Mesh3D:vertex_positions").to_pylist()[-1]
+    want, _ = superquadric_mesh(report.superquadric, 20)
+    np.testing.assert_allclose(np.asarray(verts), want - centroid, atol=1e-3)
+    text = chunks["/object/fit/summary"][-1].to_record_batch().column("TextDocument:text").to_pylist()
+    assert text[-1][0].startswith("shape: ")
+    logs = [t[0] for ch in chunks["/log"] for t in ch.to_record_batch().column("TextLog:text").to_pylist()]
+    assert any(t.startswith("[shape] shape: ") for t in logs)

@@ -28,13 +28,18 @@ RECORDINGS_ROOT = Path("recordings")
 
 def add_session_args(parser: argparse.ArgumentParser, *, seconds_default: float | None = None
                      ) -> None:
-    """--config, --origin, --interval, --seconds, --export, --record, --no-progress and the sinks."""
+    """--config, --origin, --interval, --sensor-model, --threshold, --seconds, --export, --record,
+    --fuse-cloud, --per-finger-maps, --no-progress and the sinks."""
     g = parser.add_argument_group("session")
     g.add_argument("--config", metavar="F.toml", type=Path, help="experiment config (TOML)")
     g.add_argument("--origin", metavar="X,Y,Z",
                    help="workspace minimum corner in tracker cm (overrides the config)")
     g.add_argument("--interval", metavar="S", type=float,
                    help="map update period in device seconds (default: config, 1 s; the seed: 15)")
+    g.add_argument("--sensor-model", choices=("paper", "decay", "hit"),
+                   help="sensor model (default: config, paper = the seed's)")
+    g.add_argument("--threshold", type=float, metavar="P",
+                   help="occupancy threshold, 0.5 < P < 1 (default: config, 0.7)")
     g.add_argument("--seconds", metavar="N", type=float, default=seconds_default,
                    help="stop after N seconds of device time"
                         + (f" (default {seconds_default:g})" if seconds_default else ""))
@@ -42,13 +47,22 @@ def add_session_args(parser: argparse.ArgumentParser, *, seconds_default: float 
                    help="write the final map (npz layout of `graspmap map`)")
     g.add_argument("--record", metavar="DIR", type=Path,
                    help="session directory to write (default: a new one under recordings/)")
+    g.add_argument("--fuse-cloud", metavar="CLOUD", type=Path,
+                   help="fuse a depth-camera cloud (PLY or .npy, cm; camera pose from the config) "
+                        "with touch: local maps per finger + vision, the fused map is exported")
+    g.add_argument("--per-finger-maps", action="store_true",
+                   help="keep and stream a local map per finger (world/map/sources/<name>) "
+                        "even without --fuse-cloud")
     g.add_argument("--no-progress", action="store_true", help="no progress line on stderr")
     add_sink_args(parser)
 
 
 def session_config(args: argparse.Namespace, **overrides: Any) -> ExperimentConfig:
-    """Defaults < --config file < --origin/--interval < `overrides` (None values ignored)."""
-    flags: dict[str, Any] = {"origin_cm": args.origin, "interval_s": args.interval}
+    """Defaults < --config file < --origin/--interval/--sensor-model/--threshold < `overrides`
+    (None values ignored)."""
+    flags: dict[str, Any] = {"origin_cm": args.origin, "interval_s": args.interval,
+                             "sensor_model": getattr(args, "sensor_model", None),
+                             "threshold": getattr(args, "threshold", None)}
     flags.update(overrides)
     return load_config(args.config, flags)
 
@@ -105,9 +119,15 @@ def format_summary(name: str, res: SessionResult, cfg: ExperimentConfig,
         f"{res.samples_used} mapped, {res.samples_outside} outside the workspace"
         + (f", dropped {res.dropped}" if res.dropped else ""),
         f"  updates: {res.updates} (every {cfg.interval_s:g} s)",
-        f"  occupied cells: {res.occupied_count} (P >= {cfg.threshold:g})",
+        f"  occupied cells: {res.occupied_count} (P >= {cfg.threshold:g}, model {cfg.sensor_model}"
+        + (", fused" if res.sources else "") + ")",
         f"  centroid: {centroid}",
     ]
+    if res.sources:
+        lines.append("  sources (occupied cells of each local map): "
+                     + ", ".join(f"{k} {v}" for k, v in res.sources.items()))
+    if res.shape is not None:
+        lines += [f"  {line}" for line in res.shape.summary_lines()]
     if res.identity:
         lines.append(f"  device: {res.identity}")
     if res.events:
@@ -158,7 +178,9 @@ def run_session(
         stop = threading.Event()
         session = Session(cfg, make_source(recorder), RerunStreamer(cfg, output.rec),
                           recorder=recorder, seconds=seconds if seconds is not None else args.seconds,
-                          export=args.export, progress=progress, stop_event=stop)
+                          export=args.export, progress=progress, stop_event=stop,
+                          fuse_cloud=getattr(args, "fuse_cloud", None),
+                          per_finger_maps=bool(getattr(args, "per_finger_maps", False)))
     except BaseException:
         # nothing ran yet: leave no open recording or stream behind
         if recorder is not None:

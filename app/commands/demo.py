@@ -9,10 +9,12 @@ import argparse
 from typing import Any
 
 from app.commands._session_args import add_session_args, run_session, session_config
-from app.config import ConfigError
+from app.config import ConfigError, ExperimentConfig
 
 #: The driver's fastest polling rate (wall-clock polls per second).
 MAX_POLL_HZ = 240.0
+#: The reference station `--moving` configures when the config names none (issue 5).
+DEMO_REFERENCE_STATION = 4
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -24,7 +26,16 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--object", default="bottle", help="virtual object to explore (default bottle)")
     p.add_argument("--speed", type=float, default=1.0, metavar="K",
                    help="run the simulated clock K times faster than real time (default 1)")
-    p.add_argument("--seed", type=int, default=0, help="exploration random seed (default 0)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="exploration random seed: the same seed gives the same finger paths "
+                        "relative to the object, moving or not (default 0)")
+    p.add_argument("--moving", action="store_true",
+                   help="the object turns and slides during the exploration; a reference sensor on "
+                        f"it (config reference_station, default {DEMO_REFERENCE_STATION}) makes "
+                        "the map object-centred")
+    p.add_argument("--contact", action="store_true",
+                   help="map only samples taken while touching: the virtual unit raises the stylus "
+                        "flag on contact (config contact = \"stylus\")")
     p.add_argument("--continuous", type=int, choices=(120, 240), metavar="HZ",
                    help="continuous output at 120 or 240 Hz instead of polling at the config rate")
     p.add_argument("--faults", metavar="LIST",
@@ -42,10 +53,14 @@ def run(args: argparse.Namespace) -> int:
 
     if not args.speed > 0:
         raise ConfigError(f"--speed is {args.speed}, expected a number > 0")
-    cfg = session_config(args, continuous_hz=args.continuous)
+    cfg = demo_config(args)
     faults = Faults.parse(args.faults)
+    # the virtual unit reports the configured reference station and raises the contact signals
+    # whenever the config gates on them, so a --config with either works without the flags
     server = VirtualLibertyServer(port=0, object_name=args.object, speed=args.speed,
-                                  seed=args.seed, faults=faults)
+                                  seed=args.seed, faults=faults, moving=args.moving,
+                                  reference_station=cfg.reference_station,
+                                  contact=cfg.contact is not None)
     with server:
         # the device clock runs `speed` times faster, so poll that much faster (wall clock) to
         # sample at cfg.rate_hz in simulated time
@@ -63,5 +78,24 @@ def run(args: argparse.Namespace) -> int:
                                          orientation=cfg.orientation, contact=cfg.contact,
                                          hemisphere=cfg.hemisphere, raw_sink=raw)
 
+        moving = ", moving" if args.moving else ""
         return run_session("demo", args, cfg, make_source,
-                           identity=f"virtual Liberty ({args.object}, x{args.speed:g})")
+                           identity=f"virtual Liberty ({args.object}{moving}, seed {args.seed}, "
+                                    f"x{args.speed:g})")
+
+
+def demo_config(args: argparse.Namespace) -> ExperimentConfig:
+    """The session config: --config and flags, then what --moving and --contact need.
+
+    --moving: a reference station (the config's, else DEMO_REFERENCE_STATION) with orientation
+    (quaternions); --contact: `contact = "stylus"` unless the config already gates on sync.
+    """
+    cfg = session_config(args, continuous_hz=args.continuous)
+    if args.moving:
+        ref = cfg.reference_station if cfg.reference_station is not None else DEMO_REFERENCE_STATION
+        cfg = cfg.replace(reference_station=ref, orientation=True)
+    elif cfg.reference_station is not None and not cfg.orientation:
+        cfg = cfg.replace(orientation=True)  # the reference pose needs it
+    if args.contact and cfg.contact is None:
+        cfg = cfg.replace(contact="stylus")
+    return cfg

@@ -31,10 +31,14 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run the live session."""
+    """Run the live session; `reference_station` and `contact` in --config switch on object-frame
+    mapping (the driver asks for quaternions) and contact gating (the driver asks for item 10/12)."""
     from devices.driver import LibertyDriver
 
     cfg = session_config(args, baud=args.baud, rate_hz=args.rate, continuous_hz=args.continuous)
+    if cfg.reference_station is not None and not cfg.orientation:
+        # object-frame mapping needs the reference sensor's orientation (item 7)
+        cfg = cfg.replace(orientation=True)
 
     def make_source(recorder: Any | None) -> Any:
         raw = recorder.on_raw if recorder is not None else None

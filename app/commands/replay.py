@@ -18,7 +18,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
         "replay", help="replay a recorded session through the pipeline and viewer",
         description="Replay a session directory or samples CSV through the same pipeline as a live "
-                    "session (map updates, Rerun stream, export).")
+                    "session (map updates, Rerun stream, export). The config is the recording's "
+                    "session.toml, or --config: its reference_station (object-frame mapping, "
+                    "needs recorded orientation) and contact (gating) apply to the replay.")
     p.add_argument("recording", type=Path, help="session directory or samples CSV")
     p.add_argument("--speed", type=parse_speed, default=1.0, metavar="K|max",
                    help="replay K times faster than recorded, or 'max' (default 1)")
