@@ -1,5 +1,5 @@
 """`graspmap bench`: how fast the map update is, measured in one run against a plain Python loop of
-eq. 3, a 1 mm grid, OctoMap (optional `pyoctomap`) and, end to end, `graspmap map` on a CSV.
+eq. 3, a 1 mm grid, OctoMap (optional `pyoctomap`), the recorder-CSV load and replay, and end to end.
 """
 
 from __future__ import annotations
@@ -24,6 +24,8 @@ from mapping.sensor_models import L_EPS, PaperModel
 ORIGIN_CM = (12.5, -17.5, -33.0)  # the default workspace: x 12.5..47.5, y -17.5..17.5, z -33..2
 POOL = 1 << 22  # samples generated once and fed repeatedly (generation is not what we time)
 FEED = 1 << 21  # samples per update call: memory stays bounded for 100 million
+#: Issue 2's load target: 2.6 million rows (an hour at 240 Hz, 3 stations) in about a second.
+LOAD_TARGET_ROWS_PER_S = 2_600_000 / 1.0
 
 #: The competitor of `graspmap map` end to end: read the CSV with pyarrow, insert into OctoMap.
 OCTOMAP_SCRIPT = """
@@ -142,6 +144,93 @@ def time_octomap(n: int) -> dict[str, Any]:
                 f"0.5 cm leaves; {tree.size()} nodes")
 
 
+def time_load(rows: int, repeat: int = 1) -> dict[str, Any]:
+    """`load_samples` on a recorder-format CSV of `rows` rows (10 columns, exact repr floats), best
+    of `repeat`, against issue 2's target of 2.6 million rows per second (ratio <= 1 meets it)."""
+    from devices.recording import bench_load
+
+    res = bench_load(rows, repeat=repeat)
+    row = _row("load_samples, recorder CSV", rows, res["load_s"],
+               f"{res['bytes'] / 1e6:.0f} MB, 10 columns, exact floats; first load "
+               f"{res['first_load_s']:.2f} s")
+    row["bytes"] = int(res["bytes"])
+    row["write_s"] = res["write_s"]
+    row["first_load_s"] = res["first_load_s"]
+    row["target_s"] = rows / LOAD_TARGET_ROWS_PER_S
+    row["ratio_over_target"] = res["load_s"] / row["target_s"]
+    return row
+
+
+def time_replay(rows: int) -> dict[str, Any]:
+    """Replay at `--speed max` of a recorder-format session of `rows` samples: `ReplaySource.read`
+    alone, then through the acquisition thread and its queue as the pipeline runs it; the load
+    (`open`, which is `load_samples`) is reported apart as `open_s`."""
+    import queue as _queue
+
+    from devices.acquisition import AcquisitionThread
+    from devices.recording import write_bench_csv
+    from devices.replay import ReplaySource
+    from devices.samples import SampleBatch
+
+    with tempfile.TemporaryDirectory(prefix="graspmap-bench-") as tmp:
+        csv = Path(tmp) / "samples.csv"
+        write_bench_csv(csv, rows)
+        src = ReplaySource(csv, speed=math.inf)
+        t0 = time.perf_counter()
+        src.open()
+        open_s = time.perf_counter() - t0
+        delivered = 0
+        t0 = time.perf_counter()
+        while (batch := src.read(0.0)) is not None:
+            delivered += len(batch)
+        read_s = time.perf_counter() - t0
+        src.close()
+
+        q: _queue.Queue[Any] = _queue.Queue(maxsize=64)
+        thread = AcquisitionThread(lambda: _PreloadedReplay(src), q, reconnect=False)
+        through = 0
+        t0 = time.perf_counter()
+        thread.start()
+        while not (thread.done.is_set() and q.empty()):
+            try:
+                item = q.get(timeout=0.1)
+            except _queue.Empty:
+                continue
+            if isinstance(item, SampleBatch):
+                through += len(item)
+        thread_s = time.perf_counter() - t0
+        thread.stop()
+        thread.check()
+    if delivered != rows or through != rows:
+        raise RuntimeError(f"replay bench: {delivered} and {through} samples, expected {rows}")
+    batch_note = f"batches of {src.batch_size}"
+    return {"read": _row("replay read, --speed max", rows, read_s, batch_note),
+            "thread": _row("replay through acquisition + queue", rows, thread_s, batch_note),
+            "open_s": open_s}
+
+
+class _PreloadedReplay:
+    """A `ReplaySource` already loaded: `open` rewinds it rather than reading the file again."""
+
+    def __init__(self, src: Any) -> None:
+        self.src = src
+        self.exhausted = False
+
+    def open(self) -> None:
+        self.src.rewind()
+
+    def read(self, timeout_s: float) -> Any:
+        out = self.src.read(timeout_s)
+        self.exhausted = self.src.exhausted
+        return out
+
+    def events(self) -> list[Any]:
+        return self.src.events()
+
+    def close(self) -> None:
+        self.src.close()
+
+
 def write_samples_csv(path: Path, n: int) -> None:
     """A samples CSV (time_s,sensor,x_cm,y_cm,z_cm) of `n` exploration samples, 3 stations at 240 Hz."""
     import pyarrow as pa
@@ -188,6 +277,7 @@ def time_end_to_end(n: int, repeat: int = 1) -> dict[str, Any]:
 
 def run_bench(sizes: Sequence[int], *, loop_samples: int, grid_samples: int,
               octomap_samples: int, e2e_samples: int, repeat: int = 1,
+              load_rows: int = 0, replay_samples: int = 0,
               progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Every measurement, as a JSON-ready dict (rates in samples per second)."""
     def say(what: str) -> None:
@@ -219,6 +309,14 @@ def run_bench(sizes: Sequence[int], *, loop_samples: int, grid_samples: int,
     if octomap_available() and octomap_samples > 0:
         say(f"OctoMap updateNodes, {octomap_samples} samples")
         octo = time_octomap(octomap_samples)
+    load = None
+    if load_rows > 0:
+        say(f"load_samples on a {load_rows}-row recorder CSV (writing it first)")
+        load = time_load(load_rows, repeat)
+    replay = None
+    if replay_samples > 0:
+        say(f"replay of {replay_samples} samples at --speed max")
+        replay = time_replay(replay_samples)
     e2e = None
     if e2e_samples > 0:
         say(f"end to end on a {e2e_samples}-sample CSV")
@@ -230,6 +328,8 @@ def run_bench(sizes: Sequence[int], *, loop_samples: int, grid_samples: int,
         "grids": grids,
         "octomap": octo,
         "ratio_update_over_octomap": (best["samples_per_s"] / octo["samples_per_s"]) if octo else None,
+        "load": load,
+        "replay": replay,
         "end_to_end": e2e,
         "environment": {
             "python": platform.python_version(), "numpy": np.__version__,
@@ -249,6 +349,10 @@ def format_table(res: dict[str, Any]) -> str:
     rows += [g["first_5mm"], g["first_1mm"], g["again_5mm"], g["again_1mm"]]
     if res["octomap"]:
         rows.append(res["octomap"])
+    if res.get("load"):
+        rows.append(res["load"])
+    if res.get("replay"):
+        rows += [res["replay"]["read"], res["replay"]["thread"]]
     lines = [f"{'measurement':36s} {'samples':>11s} {'seconds':>9s} {'samples/s':>12s}  note",
              "-" * 100]
     for r in rows:
@@ -262,6 +366,11 @@ def format_table(res: dict[str, Any]) -> str:
         lines.append(f"vectorised update / OctoMap updateNodes: {res['ratio_update_over_octomap']:.1f}x")
     else:
         lines.append("OctoMap: not measured (pip install 'graspmap[bench]' for pyoctomap)")
+    ld = res.get("load")
+    if ld:
+        lines.append(f"CSV load: {ld['samples']} rows in {ld['seconds']:.2f} s, target "
+                     f"{ld['target_s']:.2f} s (2.6 M rows/s): ratio {ld['ratio_over_target']:.2f} "
+                     f"(<= 1 meets it)")
     e = res["end_to_end"]
     if e:
         text = f"end to end, {e['samples']} samples CSV: graspmap map {e['graspmap_map_s']:.2f} s"

@@ -46,6 +46,7 @@ FORMAT_VERSION = 1
 
 _FLOAT_COLUMNS = frozenset(("time_s", "x_cm", "y_cm", "z_cm", *QUAT_COLUMNS, *EULER_COLUMNS))
 _CHUNK_BYTES = 32 << 20  # parse in pieces this large so long loads can report progress
+_BLOCK_BYTES = 4 << 20  # pyarrow's unit of parallel work inside a piece
 
 
 def _graspmap_version() -> str:
@@ -433,6 +434,13 @@ def _is_number(text: str) -> bool:
     return True
 
 
+def _unquote(name: str) -> str:
+    """A header name without its CSV quotes (pyarrow's `write_csv` quotes every name)."""
+    if len(name) >= 2 and name[0] == name[-1] == '"':
+        return name[1:-1].replace('""', '"')
+    return name
+
+
 def _quote(text: str, limit: int = 60) -> str:
     return repr(text if len(text) <= limit else text[:limit] + "...")
 
@@ -515,7 +523,7 @@ def load_samples(path: str | Path, progress: Callable[[float], None] | None = No
     if header_end < 0:
         raise RecordingError(f"{name}: line 1 is longer than 64 KiB, expected a CSV header")
     header = bytes(data[:header_end]).decode("utf-8", errors="replace").lstrip("\ufeff").rstrip("\r")
-    names = [h.strip() for h in header.split(",")]
+    names = [_unquote(h.strip()) for h in header.split(",")]
     if tuple(names[:5]) != BASE_COLUMNS:
         missing = [c for c in BASE_COLUMNS if c not in names]
         why = f"missing {', '.join(missing)}" if missing else "columns in another order"
@@ -564,15 +572,6 @@ def load_samples(path: str | Path, progress: Callable[[float], None] | None = No
                                 f"(no line end: the recording was cut off mid-write), ignored")
 
     # --- fast parse, in pieces
-    types: dict[str, pa.DataType] = {}
-    for c in wanted:
-        types[c] = pa.float64() if c in _FLOAT_COLUMNS or c == "sensor" else pa.int64()
-    read_opts = pacsv.ReadOptions(column_names=arrow_names, use_threads=True, block_size=4 << 20)
-    parse_opts = pacsv.ParseOptions(newlines_in_values=False, ignore_empty_lines=True)
-    conv_opts = pacsv.ConvertOptions(
-        column_types=types, include_columns=list(wanted), null_values=[],
-        strings_can_be_null=False, quoted_strings_can_be_null=False,
-    )
     bounds = [body_start]
     while bounds[-1] < body_end:
         nxt = bounds[-1] + _CHUNK_BYTES
@@ -582,63 +581,45 @@ def load_samples(path: str | Path, progress: Callable[[float], None] | None = No
         window = data[nxt: min(nxt + (1 << 20), body_end)]
         hit = np.flatnonzero(window == 10)
         bounds.append(nxt + int(hit[0]) + 1 if hit.size else body_end)
-    tables: list[pa.Table] = []
+    parser = _FastParser(arrow_names, wanted)
+    acc = _Accumulator(wanted, body_end - body_start)
     for a, b in itertools.pairwise(bounds):
-        piece = buf.slice(a, b - a)
         try:
-            tables.append(pacsv.read_csv(pa.BufferReader(piece), read_options=read_opts,
-                                         parse_options=parse_opts, convert_options=conv_opts))
+            table = parser.read(buf.slice(a, b - a))
         except (pa.ArrowInvalid, pa.ArrowTypeError) as err:
             first_line = 2 + int(np.count_nonzero(data[body_start:a] == 10))
             careful.check(bytes(data[a:b]), first_line)
             raise RecordingError(f"{name}: cannot parse ({err}), expected numeric CSV") from err
+        bad_station = acc.add(table, bytes_done=b - body_start)
+        del table  # arrow's pool reuses this piece's memory for the next one
+        if bad_station is not None:  # a station written as a float that is not an integer
+            lineno = int(_line_numbers_of_rows(data[:body_end], body_start, 2,
+                                               np.array([bad_station]))[0])
+            careful.check_line(_line_text(data, body_start, lineno), lineno)
+            raise RecordingError(f"line {lineno} of {name}: sensor is not valid, expected an integer")
         if progress is not None and len(bounds) > 2:
             progress((b - body_start) / max(1, body_end - body_start))
-    if tables:
-        table = pa.concat_tables(tables)
+    out = acc.result()
+    rows = acc.n
+    t_s, xyz = out["time_s"], out["xyz"]
+    # one cheap pass over contiguous memory first; the per-row mask only when something is off
+    if np.isfinite(t_s).all() and np.isfinite(xyz).all():
+        skipped, finite = 0, None
     else:
-        table = pa.table({c: pa.array([], type=t) for c, t in types.items()})
-
-    def col(c: str) -> np.ndarray:
-        return table.column(c).to_numpy()
-
-    t_s = col("time_s")
-    sensor_f = col("sensor")
-    xyz = np.stack([col("x_cm"), col("y_cm"), col("z_cm")], axis=1) if table.num_rows else np.empty((0, 3))
-    rows = int(table.num_rows)
-
-    # --- stations must be integers; other integer columns in range
-    bad = ~np.isfinite(sensor_f) | (sensor_f != np.round(sensor_f))
-    checks: list[tuple[str, np.ndarray]] = [("sensor", bad)]
-    if "flags" in wanted:
-        fl = col("flags")
-        checks.append(("flags", (fl < 0) | (fl > 255)))
-    for cname, mask in checks:
-        if mask.any():
-            row = int(np.flatnonzero(mask)[0])
-            lineno = int(_line_numbers_of_rows(data[:body_end], body_start, 2, np.array([row]))[0])
-            text = _line_text(data, body_start, lineno)
-            careful.check_line(text, lineno)
-            raise RecordingError(f"line {lineno} of {name}: {cname} is not valid, expected an integer")
-
-    finite = np.isfinite(t_s) & np.isfinite(xyz).all(axis=1)
-    skipped = int(rows - np.count_nonzero(finite))
-    if skipped:
+        finite = np.isfinite(t_s) & np.isfinite(xyz).all(axis=1)
+        skipped = int(rows - np.count_nonzero(finite))
         first = int(np.flatnonzero(~finite)[0])
         lineno = int(_line_numbers_of_rows(data[:body_end], body_start, 2, np.array([first]))[0])
         warnings.append(f"{name}: {skipped} row(s) with a NaN or infinite time or coordinate "
                         f"skipped (first at line {lineno})")
-    extra: dict[str, np.ndarray | None] = {}
-    for c in INT_COLUMNS:
-        extra[c] = col(c) if c in wanted else None
-    quat = np.stack([col(c) for c in QUAT_COLUMNS], axis=1) if QUAT_COLUMNS[0] in wanted else None
-    euler = np.stack([col(c) for c in EULER_COLUMNS], axis=1) if EULER_COLUMNS[0] in wanted else None
+    # the file holds no host time: host_t_s shares the t_s array rather than copying it
     batch = SampleBatch.from_arrays(
-        t_s, sensor_f.astype(np.int64), xyz,
-        frame=extra["frame"], flags=extra["flags"], distortion=extra["distortion"],
-        stylus=extra["stylus"], sync=extra["sync"], quat_wxyz=quat, euler_deg=euler,
+        t_s, out["sensor"], xyz,
+        frame=out.get("frame"), flags=out.get("flags"), distortion=out.get("distortion"),
+        stylus=out.get("stylus"), sync=out.get("sync"), host_t_s=t_s,
+        quat_wxyz=out.get("quat"), euler_deg=out.get("euler"),
     )
-    if skipped:
+    if finite is not None:
         batch = batch.select(finite)
     if rows == 0:
         warnings.append(f"{name}: no samples (a header and no rows)")
@@ -650,6 +631,116 @@ def load_samples(path: str | Path, progress: Callable[[float], None] | None = No
                          path=csv_path)
 
 
+class _FastParser:
+    """pyarrow's multi-threaded CSV reader over one piece of the body, with explicit column types.
+
+    Only the wanted columns are converted (the others are tokenised and dropped). Stations are read
+    as integers; a piece where that fails (a station written `2.0`) is read again with float
+    stations, checked afterwards. Flags are read as uint8, so a value outside 0-255 fails the parse
+    and the careful pass names it.
+    """
+
+    def __init__(self, arrow_names: list[str], wanted: Mapping[str, int]) -> None:
+        types: dict[str, pa.DataType] = {}
+        for c in wanted:
+            if c in _FLOAT_COLUMNS:
+                types[c] = pa.float64()
+            else:
+                types[c] = pa.uint8() if c == "flags" else pa.int64()
+        self.types = types
+        self.read_opts = pacsv.ReadOptions(column_names=arrow_names, use_threads=True,
+                                           block_size=_BLOCK_BYTES)
+        self.parse_opts = pacsv.ParseOptions(newlines_in_values=False, ignore_empty_lines=True)
+        self.include = [arrow_names[i] for i in wanted.values()]
+
+    def _convert(self, types: Mapping[str, pa.DataType]) -> pacsv.ConvertOptions:
+        return pacsv.ConvertOptions(
+            column_types=dict(types), include_columns=self.include, null_values=[],
+            strings_can_be_null=False, quoted_strings_can_be_null=False)
+
+    def read(self, piece: pa.Buffer) -> pa.Table:
+        try:
+            return self._read(piece, self.types)
+        except (pa.ArrowInvalid, pa.ArrowTypeError):
+            return self._read(piece, {**self.types, "sensor": pa.float64()})
+
+    def _read(self, piece: pa.Buffer, types: Mapping[str, pa.DataType]) -> pa.Table:
+        return pacsv.read_csv(pa.BufferReader(piece), read_options=self.read_opts,
+                              parse_options=self.parse_opts, convert_options=self._convert(types))
+
+
+class _Accumulator:
+    """Copies each parsed piece once into the final numpy arrays, so no concatenation is needed.
+
+    The arrays are sized from the first piece's bytes per row (plus a margin) and grow when the
+    estimate falls short; the unused tail is never touched, so it costs no memory.
+    """
+
+    def __init__(self, wanted: Mapping[str, int], body_bytes: int) -> None:
+        self.wanted = wanted
+        self.body_bytes = body_bytes
+        self.n = 0
+        self.cap = 0
+        self.arrays: dict[str, np.ndarray] = {}
+        # target array and column index per CSV column
+        self.layout: dict[str, tuple[str, int | None]] = {"time_s": ("time_s", None),
+                                                          "sensor": ("sensor", None)}
+        for j, c in enumerate(("x_cm", "y_cm", "z_cm")):
+            self.layout[c] = ("xyz", j)
+        for c in INT_COLUMNS:
+            if c in wanted:
+                self.layout[c] = (c, None)
+        for group, names in (("quat", QUAT_COLUMNS), ("euler", EULER_COLUMNS)):
+            if names[0] in wanted:
+                for j, c in enumerate(names):
+                    self.layout[c] = (group, j)
+
+    def _shape(self, key: str, n: int) -> tuple[tuple[int, ...], type]:
+        width = {"xyz": 3, "quat": 4, "euler": 3}.get(key)
+        dtype = np.float64 if width or key == "time_s" else (np.uint8 if key == "flags" else np.int64)
+        return ((n,) if width is None else (n, width)), dtype
+
+    def _reserve(self, need: int, bytes_done: int) -> None:
+        if need <= self.cap:
+            return
+        per_row = max(bytes_done, 1) / max(need, 1)
+        cap = max(need, int(self.body_bytes / per_row * 1.02) + 1024, self.cap + self.cap // 2)
+        for key in {k for k, _ in self.layout.values()}:
+            shape, dtype = self._shape(key, cap)
+            new = np.empty(shape, dtype=dtype)
+            if key in self.arrays:
+                new[: self.n] = self.arrays[key][: self.n]
+            self.arrays[key] = new
+        self.cap = cap
+
+    def add(self, table: pa.Table, bytes_done: int) -> int | None:
+        """Append a parsed piece; the 0-based row of a non-integer float station, else None."""
+        m = int(table.num_rows)
+        self._reserve(self.n + m, bytes_done)
+        bad: int | None = None
+        for c, (key, j) in self.layout.items():
+            at = self.n
+            target = self.arrays[key] if j is None else self.arrays[key][:, j]
+            for chunk in table.column(c).chunks:
+                values = chunk.to_numpy(zero_copy_only=False)
+                k = len(values)
+                if c == "sensor" and values.dtype.kind == "f":
+                    wrong = ~np.isfinite(values) | (values != np.round(values))
+                    if wrong.any() and bad is None:
+                        bad = at + int(np.flatnonzero(wrong)[0])
+                        values = np.where(wrong, 0.0, values)
+                target[at: at + k] = values
+                at += k
+        self.n += m
+        return bad
+
+    def result(self) -> dict[str, np.ndarray]:
+        """Every array cut to the rows read: views, no copies."""
+        if not self.cap:
+            self._reserve(1, 1)
+        return {k: a[: self.n] for k, a in self.arrays.items()}
+
+
 def _line_text(data: np.ndarray, body_start: int, lineno: int) -> str:
     nl = np.flatnonzero(data == 10)
     start = 0 if lineno == 1 else int(nl[lineno - 2]) + 1
@@ -657,14 +748,9 @@ def _line_text(data: np.ndarray, body_start: int, lineno: int) -> str:
     return bytes(data[start:end]).decode("utf-8", errors="replace").rstrip("\r")
 
 
-def bench_load(rows: int = 2_600_000, directory: str | Path | None = None,
-               quaternions: bool = False) -> dict[str, float]:
-    """Write a samples CSV of `rows` rows as the recorder does, time `load_samples` on it.
-
-    Returns {"rows", "bytes", "write_s", "load_s", "rows_per_s"}; the file is deleted afterwards.
-    """
-    import tempfile
-
+def write_bench_csv(path: str | Path, rows: int, quaternions: bool = False) -> float:
+    """Write a recorder-format samples CSV of `rows` rows (3 stations at 240 Hz, float32 positions
+    widened as the decoder does); returns the seconds the writing took."""
     rng = np.random.default_rng(0)
     n = int(rows)
     t = np.arange(n) // 3 / 240.0
@@ -675,21 +761,38 @@ def bench_load(rows: int = 2_600_000, directory: str | Path | None = None,
         q = rng.normal(size=(n, 4)).astype(np.float32).astype(np.float64)
     batch = SampleBatch.from_arrays(t, st, xyz, frame=np.arange(n) // 3, flags=np.zeros(n),
                                     quat_wxyz=q)
+    cols = _columns_for(batch, None)
+    t0 = time.perf_counter()
+    with open(path, "w", encoding="ascii") as f:
+        f.write(",".join(cols) + "\n")
+        step = 100_000
+        for i in range(0, n, step):
+            f.write(format_rows(batch.select(slice(i, i + step)), cols))  # type: ignore[arg-type]
+    return time.perf_counter() - t0
+
+
+def bench_load(rows: int = 2_600_000, directory: str | Path | None = None,
+               quaternions: bool = False, repeat: int = 1) -> dict[str, float]:
+    """Write a samples CSV of `rows` rows as the recorder does, time `load_samples` on it.
+
+    Returns {"rows", "bytes", "write_s", "load_s" (best of `repeat` loads), "first_load_s" (the
+    first load in this process includes pyarrow's start-up), "rows_per_s"}; the file is deleted.
+    """
+    import tempfile
+
+    n = int(rows)
+    times: list[float] = []
     with tempfile.TemporaryDirectory(dir=directory) as tmp:
         out = Path(tmp) / "bench.csv"
-        cols = _columns_for(batch, None)
-        t0 = time.perf_counter()
-        with open(out, "w", encoding="ascii") as f:
-            f.write(",".join(cols) + "\n")
-            step = 100_000
-            for i in range(0, n, step):
-                f.write(format_rows(batch.select(slice(i, i + step)), cols))  # type: ignore[arg-type]
-        write_s = time.perf_counter() - t0
+        write_s = write_bench_csv(out, n, quaternions)
         size = out.stat().st_size
-        t0 = time.perf_counter()
-        loaded = load_samples(out)
-        load_s = time.perf_counter() - t0
-        if loaded.rows != n:
-            raise RecordingError(f"bench: loaded {loaded.rows} rows, expected {n}")
+        for _ in range(max(1, int(repeat))):
+            t0 = time.perf_counter()
+            loaded = load_samples(out)
+            times.append(time.perf_counter() - t0)
+            if loaded.rows != n:
+                raise RecordingError(f"bench: loaded {loaded.rows} rows, expected {n}")
+            del loaded
+    load_s = min(times)
     return {"rows": float(n), "bytes": float(size), "write_s": write_s, "load_s": load_s,
-            "rows_per_s": n / load_s}
+            "first_load_s": times[0], "rows_per_s": n / load_s}

@@ -75,6 +75,15 @@ class ReplaySource:
         for w in self.loaded.warnings:
             self._events.append(DeviceEvent("warning", w))
 
+    def rewind(self) -> None:
+        """Back to the first sample without loading the file again (pacing restarts at the next read)."""
+        if self.loaded is None:
+            raise RecordingError(f"replay of {self.path} is not open, expected open() first")
+        self._i = 0
+        self._t0_host = None
+        self.exhausted = False
+        self._closed.clear()
+
     @property
     def total(self) -> int:
         """Samples in the recording."""

@@ -304,3 +304,60 @@ def test_live_session_with_link_drops_records_and_queues_everything(tmp_path: Pa
     again = redecode_raw(tmp_path / "s")
     for name in ("t_s", "station", "xyz_cm", "frame", "flags", "distortion"):
         np.testing.assert_array_equal(getattr(again, name), getattr(recorded, name), err_msg=name)
+
+
+@pytest.mark.slow
+def test_live_path_keeps_no_python_objects_per_record(tmp_path: Path) -> None:
+    """Memory regression guard (no timing): virtual Liberty over TCP -> driver -> acquisition thread
+    -> recorder + queue, consumed as the pipeline does. After a warm-up, tens of thousands more
+    records must not leave Python objects behind: a list, event log or backlog that kept even one
+    object per record would add >= N allocated blocks (one kept LibertyRecord adds about 7); we
+    allow a quarter of that for what is in flight."""
+    import gc
+    import sys
+
+    server = pytest.importorskip("devices.virtual.server")
+    from devices.driver import LibertyDriver
+
+    q: queue.Queue[Any] = queue.Queue(maxsize=200)
+    with server.VirtualLibertyServer(speed=20.0, seed=5) as srv:
+        rec = SessionRecorder(tmp_path / "s", config_toml="[config]\ncontinuous_hz = 240\n")
+
+        def factory() -> LibertyDriver:
+            return LibertyDriver(srv.url, continuous_hz=240, raw_sink=rec.on_raw,
+                                 settle_s=0.05, command_gap_s=0.01, timeout_s=0.5)
+
+        acq = AcquisitionThread(factory, q, listeners=[rec]).start()
+        try:
+            def consume_until(samples: int) -> int:
+                batches = 0
+                deadline = time.monotonic() + 30
+                while acq.samples < samples:
+                    assert time.monotonic() < deadline, f"only {acq.samples} samples"
+                    acq.check()
+                    with contextlib.suppress(queue.Empty):
+                        item = q.get(timeout=0.1)
+                        batches += isinstance(item, SampleBatch)
+                return batches
+
+            def settled_blocks() -> int:
+                # the server thread's in-flight cycles come and go: keep the lowest of a few looks
+                looks = []
+                for _ in range(5):
+                    consume_until(acq.samples + 300)
+                    gc.collect()
+                    looks.append(sys.getallocatedblocks())
+                return min(looks)
+
+            consume_until(10_000)  # warm-up: imports, caches, allocator arenas
+            blocks0 = settled_blocks()
+            n0 = acq.samples
+            batches = consume_until(n0 + 40_000)
+            grown = settled_blocks() - blocks0
+            records = acq.samples - n0
+        finally:
+            assert acq.stop(5.0)
+            rec.close()
+    acq.check()
+    assert records >= 40_000 and batches > 10
+    assert grown < 0.25 * records, f"{grown} more allocated blocks after {records} records"

@@ -325,3 +325,59 @@ def test_identity_and_decoder_settings_can_come_from_events(tmp_path: Path) -> N
 def test_repeated_column_uses_the_first(tmp_path: Path) -> None:
     loaded = load_samples(write(tmp_path, HEADER + ",frame,frame,x_cm\n0,1,2,3,4,5,zz,7\n"))
     assert loaded.batch.frame.tolist() == [5] and loaded.batch.xyz_cm.tolist() == [[2, 3, 4]]
+
+
+def test_header_written_by_pyarrow_with_quoted_names(tmp_path: Path) -> None:
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+
+    rng = np.random.default_rng(5)
+    xyz = rng.normal(20, 15, (50, 3)).astype(np.float32).astype(np.float64)
+    table = pa.table({"time_s": np.arange(50) / 240.0, "sensor": np.arange(50) % 3 + 1,
+                      "x_cm": xyz[:, 0], "y_cm": xyz[:, 1], "z_cm": xyz[:, 2],
+                      "note": ["a,b"] * 50})
+    pacsv.write_csv(table, tmp_path / "run.csv")  # pyarrow quotes every name: "time_s","sensor",...
+    assert (tmp_path / "run.csv").read_text().startswith('"time_s","sensor","x_cm"')
+    loaded = load_samples(tmp_path / "run.csv")
+    assert loaded.rows == 50 and loaded.warnings == []
+    np.testing.assert_array_equal(loaded.batch.xyz_cm, xyz)
+    np.testing.assert_array_equal(loaded.batch.t_s, np.arange(50) / 240.0)
+
+
+def test_arrays_grow_when_later_rows_are_shorter_than_the_first(tmp_path: Path,
+                                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    # the output arrays are sized from the first piece's bytes per row; short rows later overflow it
+    monkeypatch.setattr(recording, "_CHUNK_BYTES", 4096)
+    pad = "x" * 200
+    long_rows = [f"{i},1,{i}.5,2,3,{pad}" for i in range(100)]
+    short_rows = [f"{i},2,{i}.25,2,3," for i in range(100, 20_000)]
+    loaded = load_samples(write(tmp_path, HEADER + ",note\n" + "\n".join(long_rows + short_rows) + "\n"))
+    assert loaded.rows == 20_000 and len(loaded.batch) == 20_000
+    np.testing.assert_array_equal(loaded.batch.t_s, np.arange(20_000))
+    np.testing.assert_array_equal(loaded.batch.xyz_cm[:, 0], np.arange(20_000) + np.where(
+        np.arange(20_000) < 100, 0.5, 0.25))
+    np.testing.assert_array_equal(loaded.batch.station, np.where(np.arange(20_000) < 100, 1, 2))
+
+
+def test_station_as_float_in_a_late_piece_only(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(recording, "_CHUNK_BYTES", 1024)
+    rows = good_rows(2000)
+    rows[1500] = "15.0,3.0,1,2,3"
+    loaded = load_samples(write(tmp_path, HEADER + "\n" + "\n".join(rows) + "\n"))
+    assert loaded.batch.station[1500] == 3 and loaded.batch.station.dtype == np.int64
+    expected = np.arange(2000) % 3 + 1
+    np.testing.assert_array_equal(np.delete(loaded.batch.station, 1500), np.delete(expected, 1500))
+    rows[1700] = "17.0,2.5,1,2,3"
+    with pytest.raises(RecordingError, match=r"^line 1702 of run.csv: sensor is '2.5', expected a station"):
+        load_samples(write(tmp_path, HEADER + "\n" + "\n".join(rows) + "\n"))
+
+
+def test_loaded_batch_dtypes(tmp_path: Path) -> None:
+    loaded = load_samples(write(tmp_path, HEADER + ",frame,flags,distortion,stylus,sync\n"
+                                           "0.5,1,2,3,4,4294967295,255,2,1,-2147483648\n"))
+    b = loaded.batch
+    assert (b.t_s.dtype, b.station.dtype, b.xyz_cm.dtype, b.frame.dtype, b.flags.dtype) == (
+        np.float64, np.int64, np.float64, np.int64, np.uint8)
+    assert (b.frame[0], b.flags[0], b.distortion[0], b.stylus[0], b.sync[0]) == (
+        4294967295, 255, 2, 1, -2147483648)
+    assert b.xyz_cm.flags.c_contiguous and b.xyz_cm.shape == (1, 3)

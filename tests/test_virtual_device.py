@@ -174,6 +174,26 @@ def test_continuous_rate_follows_the_simulated_clock_and_speed(clock: FakeClock)
         assert drain(d) == b""
 
 
+def test_output_backlog_of_a_host_that_stops_reading_stays_bounded(clock: FakeClock) -> None:
+    """Memory guard: a host that never reads must not make the unit buffer without limit; the
+    backlog stops at MAX_OUTPUT_BYTES and the cycles beyond it are lost (and counted)."""
+    from devices.virtual.device import MAX_OUTPUT_BYTES
+
+    d = VirtualLiberty(banner=False, clock=clock)
+    d.write(b"F1\rO*,2,9,1\rC\r")  # continuous 240 Hz, 3 stations, 20-byte records
+    for _ in range(60):  # an hour of simulated time without one read
+        clock.t += 60.0
+        assert d.pending() <= MAX_OUTPUT_BYTES
+    assert d.pending() > MAX_OUTPUT_BYTES // 2  # it did fill up...
+    assert d.stats.overflow_cycles > 0.9 * 3600 * 240  # ...and dropped the rest, counted
+    recs = split_binary(drain(d))
+    frames = [struct.unpack_from("<I", r[3], 12)[0] for r in recs if r[0] == 1]
+    assert np.all(np.diff(frames) > 0)
+    clock.t += 1.0  # after the host reads, output resumes at the rate
+    frames = [struct.unpack_from("<I", r[3], 12)[0] for r in split_binary(drain(d)) if r[0] == 1]
+    assert abs(len(frames) - 240) <= 1 and np.all(np.diff(frames) == 1)
+
+
 def test_frame_count_advances_in_polled_mode_and_q0_resets_it(dev: VirtualLiberty,
                                                                clock: FakeClock) -> None:
     dev.write(b"F1\rO*,8,9\r")
