@@ -42,6 +42,7 @@ log = logging.getLogger(__name__)
 NO_BAUD_SCHEMES = frozenset({"socket", "loop", "virtual"})
 CONTINUOUS_RATES = {120: 3, 240: 4}  # R3 / R4
 DEFAULT_UPDATE_HZ = 240.0  # the unit's rate after power-up (frame count step in polled mode)
+STAR_REPLY_WAIT_S = 0.15  # how long to wait for a unit to reject `*` as a station
 _U32 = 1 << 32
 
 
@@ -346,8 +347,8 @@ class LibertyDriver:
         self._whoami()
         self._set("F", 1, essential=True)  # binary output
         self._set("U", 1, essential=True)  # centimetres
-        self._set("O", "*", *self.items, essential=True)
-        self._set("H", "*", *self.hemisphere, essential=True)
+        self._set_every_station("O", *self.items)
+        self._set_every_station("H", *self.hemisphere)
         self._activate_stations()
         if self.continuous_hz:
             self._set("R", CONTINUOUS_RATES[self.continuous_hz], essential=True)
@@ -411,13 +412,17 @@ class LibertyDriver:
         self._event("identity", text.splitlines()[0], identity=text)
 
     def _set(self, command: str, station: int | str | None, *params: object,
-             essential: bool) -> None:
-        """Send a set command (the unit answers nothing); an error reply is raised or reported."""
+             essential: bool, wait_s: float | None = None) -> None:
+        """Send a set command (the unit answers nothing); an error reply is raised or reported.
+
+        wait_s: how long to listen for an error reply (default `command_gap_s`).
+        """
         data = encode_command(command, station, *params)
         self._write(data)
-        if self.command_gap_s <= 0:
+        wait = self.command_gap_s if wait_s is None else wait_s
+        if wait <= 0:
             return
-        got = self._read_until(self.command_gap_s)
+        got = self._read_until(wait)
         for reply in _replies(got):
             if not reply.is_error:
                 continue
@@ -426,6 +431,18 @@ class LibertyDriver:
             if essential:
                 raise ConfigurationError(message)
             self._event("warning", message)
+
+    def _set_every_station(self, command: str, *params: object) -> None:
+        """`<cmd>*,...` for all stations; a unit that rejects `*` gets one command per station."""
+        try:
+            # listen a little longer than for other set commands: an error reply is the only
+            # sign that this unit does not take `*`
+            self._set(command, "*", *params, essential=True,
+                      wait_s=max(self.command_gap_s, STAR_REPLY_WAIT_S))
+        except ConfigurationError as err:
+            self._event("warning", f"{err}; sending {command} station by station instead")
+            for st in self.stations:
+                self._set(command, st, *params, essential=True)
 
     def _query(self, query: bytes, command: str) -> Reply | None:
         self._write(query)

@@ -38,8 +38,10 @@ class FakeLiberty:
     def __init__(self, *, detected: tuple[int, ...] = (1, 2, 3), whoami: str = WHOAMI,
                  skip_frames: frozenset[int] = frozenset(), flags: dict[int, int] | None = None,
                  drop_after_polls: int | None = None, ascii_whoami_header: bool = True,
-                 banner_after_polls: int | None = None, frame_step: int = 1) -> None:
+                 banner_after_polls: int | None = None, frame_step: int = 1,
+                 star_ok: bool = True) -> None:
         self.frame_step = frame_step
+        self.star_ok = star_ok  # False: a unit whose firmware rejects `*` as a station
         self.detected = detected
         self.whoami = whoami
         self.skip_frames = skip_frames
@@ -134,6 +136,8 @@ class FakeLiberty:
             (self.active.add if on else self.active.discard)(st)
             return b""
         letter = head.upper()
+        if not self.star_ok and args.startswith("*"):
+            return self._reply(line[0], b"Invalid Station\r\n", 2)
         if letter == b"F":
             self.binary = args == "1"
         elif letter == b"U":
@@ -304,6 +308,22 @@ def test_setup_sequence_and_polling(fake: FakeLiberty) -> None:
     # raw_sink saw exactly the unit's bytes, from the first (set-up answers included)
     assert bytes(fake.sent).startswith(b"".join(raw))
     assert sum(len(c) for c in raw) >= len(batch) * 34
+
+
+def test_unit_rejecting_star_gets_one_command_per_station() -> None:
+    unit = FakeLiberty(star_ok=False)
+    try:
+        with LibertyDriver(unit.url, **FAST) as d:
+            batch = read_n(d, 6)
+            events = d.events()
+        sent = unit.commands
+        assert b"O*,2,8,9,11,1" in sent and b"H*,0,0,-1" in sent
+        for st in (1, 2, 3):
+            assert f"O{st},2,8,9,11,1".encode() in sent and f"H{st},0,0,-1".encode() in sent
+        assert any(e.kind == "warning" and "station by station" in e.message for e in events)
+        assert unit.items == [2, 8, 9, 11, 1] and set(batch.station.tolist()) == {1, 2, 3}
+    finally:
+        unit.close()
 
 
 def test_ascii_whoami_without_header() -> None:
