@@ -265,9 +265,13 @@ def time_end_to_end(n: int, repeat: int = 1) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="graspmap-bench-") as tmp:
         csv = Path(tmp) / "samples.csv"
         write_samples_csv(csv, n)
-        ours = _time_process([sys.executable, "-m", "app", "map", str(csv), "--no-progress"], repeat)
-        out: dict[str, Any] = {"samples": n, "graspmap_map_s": ours, "octomap_script_s": None,
-                               "ratio_octomap_over_graspmap": None}
+        # --no-shape: the same job as the OctoMap script (read, insert, summary); the full command
+        # adds the superquadric fit of issue 6, timed too
+        ours = _time_process([sys.executable, "-m", "app", "map", str(csv), "--no-progress",
+                              "--no-shape"], repeat)
+        full = _time_process([sys.executable, "-m", "app", "map", str(csv), "--no-progress"], repeat)
+        out: dict[str, Any] = {"samples": n, "graspmap_map_s": ours, "graspmap_map_with_shape_s": full,
+                               "octomap_script_s": None, "ratio_octomap_over_graspmap": None}
         if octomap_available():
             theirs = _time_process([sys.executable, "-c", OCTOMAP_SCRIPT, str(csv)], repeat)
             out["octomap_script_s"] = theirs
@@ -373,7 +377,8 @@ def format_table(res: dict[str, Any]) -> str:
                      f"(<= 1 meets it)")
     e = res["end_to_end"]
     if e:
-        text = f"end to end, {e['samples']} samples CSV: graspmap map {e['graspmap_map_s']:.2f} s"
+        text = (f"end to end, {e['samples']} samples CSV: graspmap map --no-shape "
+                f"{e['graspmap_map_s']:.2f} s (with the shape fit {e['graspmap_map_with_shape_s']:.2f} s)")
         if e["octomap_script_s"] is not None:
             text += (f", pyarrow + OctoMap script {e['octomap_script_s']:.2f} s "
                      f"(ratio {e['ratio_octomap_over_graspmap']:.2f})")

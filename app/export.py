@@ -7,7 +7,7 @@ from __future__ import annotations
 import io
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
@@ -33,10 +33,11 @@ def _history_arrays(history: Iterable[Any]) -> dict[str, np.ndarray]:
 
 
 def export_arrays(pmap: ProbabilisticMap, *, samples_used: int | None = None,
-                  threshold: float | None = None, shape: ShapeReport | None = None
+                  threshold: float | None = None, shape: ShapeReport | Literal[False] | None = None
                   ) -> dict[str, np.ndarray]:
     """The issue-2 npz arrays of `pmap` (centroid in the workspace frame, NaN when none occupied),
-    with the measured size and shape of issue 6 (`mapping.shape.measure`, computed when not given).
+    with the measured size and shape of issue 6 (`mapping.shape.measure`, computed when `shape` is
+    None; left out when it is False).
     """
     from mapping import spherical  # scipy.ndimage: imported only when exporting
     from mapping.shape import measure
@@ -46,7 +47,7 @@ def export_arrays(pmap: ProbabilisticMap, *, samples_used: int | None = None,
     prob = pmap.probability()
     centroid = pmap.centroid_ws_cm()
     radius, theta, phi = spherical.shell_radius(prob, spec, centroid, thr)
-    return {
+    arrays: dict[str, np.ndarray] = {
         "probability": prob,
         "origin_cm": spec.origin,
         "cell_cm": np.float64(spec.cell_cm),
@@ -59,15 +60,17 @@ def export_arrays(pmap: ProbabilisticMap, *, samples_used: int | None = None,
         "shell_radius_cm": radius,
         "theta": theta,
         "phi": phi,
-        # size and shape in the workspace frame (see mapping.shape.ShapeReport.to_npz_fields)
-        **(measure(pmap) if shape is None else shape).to_npz_fields(),
     }
+    if shape is not False:
+        # size and shape in the workspace frame (see mapping.shape.ShapeReport.to_npz_fields)
+        arrays.update((measure(pmap) if shape is None else shape).to_npz_fields())
+    return arrays
 
 
 def export_npz(path: str | Path, pmap: ProbabilisticMap, *, samples_used: int | None = None,
                extra: Mapping[str, Any] | None = None,
                centroid_history: Iterable[Any] | None = None,
-               threshold: float | None = None, shape: ShapeReport | None = None) -> Path:
+               threshold: float | None = None, shape: ShapeReport | Literal[False] | None = None) -> Path:
     """Write the map to `path` (.npz) atomically and return the path.
 
     Arrays: probability (n, n, n) float64 ([i, j, k] = the cell centred at origin + (i+0.5, j+0.5,

@@ -254,3 +254,13 @@ def test_session_directory_uses_its_saved_config(tmp_path: Path,
                  "--no-progress"]) == 0
     with np.load(out) as z:
         np.testing.assert_allclose(z["origin_cm"], ORIGIN)
+
+
+def test_no_shape_skips_the_fit(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    csv = tmp_path / "run.csv"
+    sphere_recording(csv, n=1500)
+    out = tmp_path / "m.npz"
+    assert main(["map", str(csv), "--export", str(out), "--no-progress", "--no-shape"]) == 0
+    assert "shape:" not in capsys.readouterr().out
+    with np.load(out) as z:
+        assert "probability" in z.files and "extent_cm" not in z.files

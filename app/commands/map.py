@@ -68,6 +68,9 @@ def add_parser(subparsers: Any) -> None:
                    help="write occupied cell centres (tracker frame cm) with probability as PLY")
     p.add_argument("--fuse-cloud", metavar="CLOUD", type=Path,
                    help="fuse a depth-camera cloud (PLY or .npy) with the fingers' maps")
+    p.add_argument("--no-shape", action="store_true",
+                   help="skip the size and shape measurement (superquadric fit) in the summary "
+                        "and export")
     p.add_argument("--no-progress", action="store_true", help="no progress on stderr")
     p.set_defaults(run=run)
 
@@ -154,15 +157,17 @@ def run(args: argparse.Namespace) -> int:
     lines = summary_lines(pmap, samples_read=loaded.rows,
                           skipped_nonfinite=loaded.skipped_nonfinite,
                           dropped=prepared.dropped, mapped=totals)
-    from mapping.shape import measure
+    shape = None
+    if not args.no_shape:
+        from mapping.shape import measure
 
-    shape = measure(pmap)
-    lines += shape.summary_lines()
+        shape = measure(pmap)
+        lines += shape.summary_lines()
     others = len(loaded.batch) - len(prepared.fingers)
     if others:
         lines.insert(1, f"samples of other stations (not fingers): {others}")
     if args.export is not None:
-        export_npz(args.export, pmap, samples_used=totals.used, shape=shape,
+        export_npz(args.export, pmap, samples_used=totals.used, shape=shape if shape else False,
                    extra={"centroid_history_cm": history, "centroid_history_t_s": history_t,
                           "sensor_model": cfg.sensor_model, "sigma_cm": cfg.sigma_cm})
         lines.append(f"wrote {args.export}")
