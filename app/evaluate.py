@@ -215,8 +215,8 @@ def sweep_summary(results: Sequence[CaseResult], factor: str) -> list[dict[str, 
     out: list[dict[str, object]] = []
     for (model, value), rs in sorted(groups.items()):
         ext = np.abs(np.array([r.scores.extent_error_cm for r in rs], dtype=float))
-        worst_obj = rs[int(np.nanargmax(np.nanmax(ext, axis=1)))].case.obj if np.isfinite(ext).any() \
-            else ""
+        row_max = np.where(np.isfinite(ext), ext, -np.inf).max(axis=1)  # a run without sizes: -inf
+        worst_obj = rs[int(np.argmax(row_max))].case.obj if np.isfinite(ext).any() else ""
         within = float(np.mean(np.all(ext <= 1.0, axis=1)))
         out.append({
             "model": model, factor: value, "runs": len(rs),

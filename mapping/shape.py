@@ -1,5 +1,5 @@
 """What the explored object is: stray-cell removal, principal axes and extents from central moments,
-height, largest diameter, volume, and a superquadric fit with the nearest primitive's name.
+a radial profile for bodies of revolution, and a superquadric fit with the nearest primitive's name.
 
 Pure numpy/scipy. Input is a `ProbabilisticMap` (occupied cells, weighted by their log-odds) or plain
 arrays of cell centres; all lengths are cm in the frame of the input (the workspace frame for a map).
@@ -39,6 +39,36 @@ COARSE_POINTS, FINE_POINTS = 200, 600
 #: A superquadric with more of the cells than this off its surface is not used for sizes.
 MAX_OUTLIER_FRACTION = 0.05
 
+#: Nor one reaching more cells than this beyond the cells along one of its axes (a bottle's fit
+#: overshoots its neck by 9 cm; a box's by up to a cell where its bottom is open, and the sizes
+#: are cut back to the cells anyway).
+MAX_OVERSHOOT_CELLS = 2.0
+
+
+#: Ways `measure` can take the extents ("auto" picks the first that applies of the next three).
+EXTENT_METHODS: tuple[str, ...] = ("auto", "superquadric", "profile", "span")
+
+#: A radial profile is a body of revolution (and measured by it) when its residuals scatter less
+#: than `AXISYMMETRIC_MAX_SCALE_CM` (or a cell, if larger) and vary with the azimuth by less than
+#: `AXISYMMETRIC_MAX_ANISOTROPY_CM` (virtual objects, 90 s, seeds 0-5, all models: bottle, mug, can
+#: and ball scale 0.15-0.41 and anisotropy 0.02-0.18; the 12 x 8 cm box scale 0.43-0.60 and
+#: anisotropy 0.55-2.3). Only such a profile drops strays or gives sizes.
+AXISYMMETRIC_MAX_SCALE_CM = 0.75
+AXISYMMETRIC_MAX_ANISOTROPY_CM = 0.3
+
+#: Cells farther outside the radial profile than this many robust sigmas (and 2 cells) are strays.
+PROFILE_SIGMAS = 4.0
+
+#: A superquadric's sizes are cut back to the cells' extremes: the outermost cell on each side.
+#: (The 2nd outermost would ignore the lone noise cells of the `hit` model, box height error
+#: 1.25 -> 0.66 cm, but cut the sparse ends of the `paper` model's maps: can height 0.48 -> 0.98.)
+OUTERMOST_RANK = 1
+
+#: Azimuth sectors of the radial profile (30 degrees each).
+PROFILE_SECTORS = 12
+
+#: Fewest kept cells for the radial-profile stray test.
+MIN_PROFILE_CELLS = 20
 
 # ---------------------------------------------------------------------------------------------
 # superquadric
@@ -379,6 +409,168 @@ def robust_span(values: np.ndarray, weights: np.ndarray | None = None, *, trim: 
 
 
 # ---------------------------------------------------------------------------------------------
+# surface of revolution: a radial profile about an axis
+
+
+@dataclass(frozen=True)
+class RevolutionProfile:
+    """The kept cells seen as a surface of revolution about `axis` (3,) through `centre_cm` (3,).
+
+    Per cell (N,): `h_cm` along the axis from the centre, `rho_cm` distance from the axis, `radius_cm`
+    the profile's outer radius at that height, `residual_cm` = rho - radius (+ outside). Per slice
+    (S,), one cell thick: `slice_h_cm` centres, `slice_radius_cm` (the side cells' median radius,
+    NaN when fewer than `min_count` side cells). `scale_cm`: robust sigma of the residuals near
+    the profile; `anisotropy_cm`: the summed amplitudes of the 2nd to 4th azimuthal harmonics of
+    those residuals (about 0.1 for a body of revolution, above 0.5 for a box's corners and faces).
+    """
+
+    axis: np.ndarray
+    centre_cm: np.ndarray
+    h_cm: np.ndarray
+    rho_cm: np.ndarray
+    radius_cm: np.ndarray
+    scale_cm: float
+    anisotropy_cm: float
+    slice_h_cm: np.ndarray
+    slice_radius_cm: np.ndarray
+
+    @property
+    def residual_cm(self) -> np.ndarray:
+        """(N,) rho - profile radius, cm (+ outside the profile)."""
+        return self.rho_cm - self.radius_cm
+
+    def diameter_cm(self) -> float:
+        """Twice the largest slice radius (cm): the largest width across the axis."""
+        r = self.slice_radius_cm[np.isfinite(self.slice_radius_cm)]
+        return 2.0 * float(r.max()) if r.size else math.nan
+
+    def volume_cm3(self) -> float:
+        """Volume (cm^3) of the solid of revolution: the sum of pi r^2 dh over the slices from the
+        lowest to the highest measured one (empty slices between take the interpolated radius)."""
+        ok = np.flatnonzero(np.isfinite(self.slice_radius_cm))
+        if ok.size == 0:
+            return math.nan
+        idx = np.arange(ok[0], ok[-1] + 1)
+        r = np.interp(idx, ok, self.slice_radius_cm[ok])
+        dh = float(self.slice_h_cm[1] - self.slice_h_cm[0]) if self.slice_h_cm.size > 1 else 0.0
+        return float(np.pi * np.sum(r * r) * dh)
+
+
+def _window_stat(h: np.ndarray, values: np.ndarray, step: float, half: float, q: float,
+                 min_count: int, sector: np.ndarray | None = None, min_sectors: int = 4
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The `q` quantile of `values` of the cells within +-`half` (cm) of each slice of `step` along h.
+
+    With `sector` (N,) int (the cells' azimuth sectors): the median over the sectors (holding at
+    least 2 of the window's cells, when `min_sectors` do) of each sector's `q` quantile, so a
+    dense blob of strays beside the body, in one or two sectors, cannot move it. Returns (per-cell
+    value of its slice (N,), slice centres (S,), per-slice value (S,), NaN where fewer than
+    `min_count` cells); the per-cell value interpolates across empty slices.
+    """
+    lo = float(h.min())
+    n_s = math.floor((float(h.max()) - lo) / step) + 1
+    sl = np.minimum(((h - lo) / step).astype(np.int64), n_s - 1)
+    order = np.argsort(h, kind="stable")
+    hs, vs = h[order], values[order]
+    ss = sector[order] if sector is not None else None
+    centres = lo + (np.arange(n_s) + 0.5) * step
+    a = np.searchsorted(hs, centres - half, "left")
+    b = np.searchsorted(hs, centres + half, "right")
+    val = np.full(n_s, np.nan)
+    for s in np.flatnonzero(b - a >= min_count):
+        v = vs[a[s]:b[s]]
+        if ss is not None:
+            sec = ss[a[s]:b[s]]
+            o = np.lexsort((v, sec))
+            sec, vo = sec[o], v[o]
+            _, first, counts = np.unique(sec, return_index=True, return_counts=True)
+            ok = counts >= 2
+            if ok.sum() >= min_sectors:
+                pos = first[ok] + np.floor(q * (counts[ok] - 1)).astype(np.int64)
+                val[s] = float(np.median(vo[pos]))
+                continue
+        val[s] = np.quantile(v, q)
+    ok_s = np.flatnonzero(np.isfinite(val))
+    if ok_s.size == 0:
+        return np.full(h.shape, np.nan), centres, val
+    filled = np.interp(np.arange(n_s), ok_s, val[ok_s])
+    return filled[sl], centres, val
+
+
+def revolution_profile(points: np.ndarray, axis: np.ndarray | tuple[float, float, float], *,
+                       cell_cm: float, window_cm: float = 1.0, quantile: float = 0.75,
+                       iterations: int = 3, min_count: int = 5) -> RevolutionProfile:
+    """Fit a surface of revolution about `axis` to (N, 3) cell centres (cm), N >= 1.
+
+    The profile's radius at each height is the median over `PROFILE_SECTORS` azimuth sectors of
+    the `quantile` of the cells' distances from the axis within +-`window_cm` along it: an upper
+    quantile, so the cells of a cap (inside the side wall) do not pull it in, and a median over
+    sectors, so strays (dense, but beside one part of the body) do not push it out. The axis position starts
+    at the centroid and is moved by Gauss-Newton steps of the circle fit (`iterations`), so an
+    unevenly explored side does not shift it. Slice radii (for the diameter) are medians of the
+    side cells (within 2 cells of the profile) within +-`window_cm`, one cell apart, NaN under
+    `min_count` such cells.
+    """
+    p = _as_points(points)
+    if p.shape[0] == 0:
+        raise MappingError("revolution profile of no points")
+    ax = np.asarray(axis, dtype=float).reshape(3)
+    if not np.all(np.isfinite(ax)) or np.linalg.norm(ax) == 0:
+        raise MappingError(f"revolution axis is {ax!r}, expected a finite non-zero (3,) vector")
+    ax = ax / np.linalg.norm(ax)
+    c = p.mean(axis=0)
+    near_cm = 2.0 * cell_cm
+    b1, b2 = _across_basis(ax)
+    for it in range(iterations + 1):
+        d = p - c
+        h = d @ ax
+        radial = d - h[:, None] * ax
+        rho = np.linalg.norm(radial, axis=1)
+        phi = np.arctan2(radial @ b2, radial @ b1)
+        sector = np.minimum(((phi + np.pi) / (2.0 * np.pi) * PROFILE_SECTORS).astype(np.int64),
+                            PROFILE_SECTORS - 1)
+        r_at, centres, _ = _window_stat(h, rho, cell_cm, window_cm, quantile, 3, sector)
+        res = rho - r_at
+        if it == iterations:
+            break
+        near = np.abs(res) <= near_cm
+        if near.sum() < 3:
+            break
+        u = radial[near] / np.maximum(rho[near], 1e-9)[:, None]
+        # circle-centre step in the plane across the axis (the axis term keeps the system regular)
+        step = np.linalg.solve(u.T @ u + np.outer(ax, ax), u.T @ res[near])
+        c = c + step - (step @ ax) * ax
+    side = np.abs(res) <= near_cm
+    if side.any():
+        scale = 1.4826 * float(np.median(np.abs(res[side] - np.median(res[side]))))
+        _, s_centres, slice_r = _window_stat(h[side], rho[side], cell_cm, window_cm, 0.5, min_count)
+    else:
+        scale, s_centres, slice_r = math.inf, centres, np.full(centres.shape, np.nan)
+    return RevolutionProfile(ax, c, h, rho, r_at, scale, _anisotropy(radial, res, ax, 2.0 * near_cm),
+                             s_centres, slice_r)
+
+
+def _across_basis(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors (3,) completing the unit `axis` to a right-handed orthonormal basis."""
+    helper = np.array([1.0, 0.0, 0.0]) if abs(axis[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    b1 = np.cross(axis, helper)
+    b1 /= np.linalg.norm(b1)
+    return b1, np.cross(axis, b1)
+
+
+def _anisotropy(radial: np.ndarray, res: np.ndarray, axis: np.ndarray, band_cm: float) -> float:
+    """Summed amplitude (cm) of the 2nd-4th harmonics in azimuth of the residuals within `band_cm`."""
+    sel = np.abs(res) <= band_cm
+    if sel.sum() < 8:
+        return math.inf
+    b1, b2 = _across_basis(axis)
+    phi = np.arctan2(radial[sel] @ b2, radial[sel] @ b1)
+    cols = [np.ones(phi.size)] + [f(k * phi) for k in (2, 3, 4) for f in (np.cos, np.sin)]
+    coef, *_ = np.linalg.lstsq(np.stack(cols, axis=1), res[sel], rcond=None)
+    return float(sum(math.hypot(coef[1 + 2 * i], coef[2 + 2 * i]) for i in range(3)))
+
+
+# ---------------------------------------------------------------------------------------------
 # the report
 
 
@@ -390,9 +582,10 @@ class ShapeReport:
     the cells measured. centroid_cm (3,): evidence-weighted centroid of the kept cells.
     principal_axes (3, 3): one unit axis per row, in the order of extent_cm (3,), largest first:
     the central-moment axes with extent_method "span", the superquadric's own axes (which the
-    moments initialised) with "superquadric". height_cm: along the tracker vertical (-Z);
-    max_diameter_cm: the largest width across the vertical; volume_cm3: of the superquadric when
-    fit_accepted, else of the convex hull of the kept cells. superquadric: the fit (None with too
+    moments initialised) with "superquadric", the axis of revolution and two across it with
+    "profile". height_cm: along the tracker vertical (-Z); max_diameter_cm: the largest width
+    across the vertical; volume_cm3: of the superquadric when fit_accepted, of the solid of
+    revolution with "profile", else of the convex hull of the kept cells. superquadric: the fit (None with too
     few cells); primitive: its nearest named shape; notes: why the fit was not used, if it was not.
     """
 
@@ -479,24 +672,32 @@ def measure(
     max_trim: float = 0.03,
     up: tuple[float, float, float] = UP_TRACKER,
     fit: bool = True,
+    profile_sigmas: float = PROFILE_SIGMAS,
 ) -> ShapeReport:
     """Measure the object in a map (`ProbabilisticMap`) or in (M, 3) cell centres (cm, with `cell_cm`).
 
-    Steps: (1) drop stray cells (`cluster_cells`, links of at least `link_cells` cells); (2) the
-    central moments of the kept cells weighted by evidence (log-odds for a map) give the principal
-    axes; (3) a robust superquadric fit initialised from them; it is *accepted* when at most
-    `MAX_OUTLIER_FRACTION` of the cells lie off it (|radial residual| > max(3 robust sigma, 2 cells))
-    and it reaches nowhere more than a cell beyond the cells (the bottle's neck makes a
-    superquadric overshoot); the cells off an accepted fit are strays too (the reach's last,
-    slow approach leaves a dense trail no density test can tell from the surface);
-    (4) extents: `extent_method` "superquadric" = the accepted fit's 2a along its own axes (which
-    then become `principal_axes`), "span" = `robust_span` (the weighted `trim` quantile, then gaps
-    over `gap_cells` cells, at most `max_trim` of the cells per end, cut) along the moment axes,
-    "auto" = the first when the fit is accepted, else the second; height along `up` and the
-    largest width across it the same way; volume from the accepted fit, else the convex hull.
+    Steps: (1) drop stray cells: the density test (`cluster_cells`, links of at least `link_cells`
+    cells), then the radial profile (`revolution_profile` about whichever of `up` and the moment
+    axes fits best): cells more than max(2 cells, `profile_sigmas` robust sigma) outside the
+    profile at their height are dropped (the reach's hover and approach beside the body, which
+    the density test keeps); (2) the central moments of the kept cells weighted by evidence
+    (log-odds for a map) give the principal axes; (3) a robust superquadric fit initialised from
+    them; it is *accepted* when at most `MAX_OUTLIER_FRACTION` of the cells lie off it (|radial
+    residual| > max(3 robust sigma, 2 cells)) and it reaches nowhere more than a cell beyond the
+    cells (the bottle's neck makes a superquadric overshoot); the cells off an accepted fit are
+    dropped too and it is refitted; (4) extents, by `extent_method`: "superquadric" = the fit's
+    size along its own axes (which then become `principal_axes`), each side cut back to the
+    outermost kept cells (`OUTERMOST_RANK`; where a face was never touched, e.g. the bottom, the
+    fit's rounded corners would otherwise stretch it); "profile" = a body of revolution (profile scale at most
+    max(`AXISYMMETRIC_MAX_SCALE_CM`, a cell)): the span along the axis and twice the largest slice
+    radius across it; "span" = `robust_span` (the weighted `trim` quantile, then gaps over
+    `gap_cells` cells, at most `max_trim` of the cells per end, cut) along the moment axes;
+    "auto" = the first that applies; height along `up` and the largest width across it the same
+    way; volume from the accepted fit, else the convex hull.
     """
-    if extent_method not in ("auto", "span", "superquadric"):
-        raise MappingError(f"extent_method is {extent_method!r}, expected auto, span or superquadric")
+    if extent_method not in EXTENT_METHODS:
+        raise MappingError(f"extent_method is {extent_method!r}, expected one of "
+                           f"{', '.join(EXTENT_METHODS)}")
     pts, w, cell = _cells_of(source, weights, cell_cm)
     m = pts.shape[0]
     if m == 0:
@@ -507,7 +708,17 @@ def measure(
     keep = cluster_cells(pts, w, link_cells * cell, min_neighbours, keep_fraction, density_factor)
     if keep.sum() < 4:  # too little structure to judge strays: measure everything
         keep = np.ones(m, dtype=bool)
+    up_v = np.asarray(up, dtype=float)
+    up_v = up_v / np.linalg.norm(up_v)
     notes: list[str] = []
+    profile: RevolutionProfile | None = None
+    if keep.sum() >= MIN_PROFILE_CELLS:
+        profile = _best_profile(pts[keep], w[keep], up_v, cell)
+        out = profile.residual_cm > max(2.0 * cell, profile_sigmas * profile.scale_cm)
+        if _is_axisymmetric(profile, cell) and out.any() and (~out).sum() >= MIN_PROFILE_CELLS:
+            idx = np.flatnonzero(keep)
+            keep[idx[out]] = False
+            profile = revolution_profile(pts[keep], profile.axis, cell_cm=cell)
     sq: Superquadric | None = None
     accepted = False
     if fit and keep.sum() >= 11:
@@ -517,7 +728,7 @@ def measure(
         sigma = 1.4826 * float(np.median(r))
         off = r > max(3.0 * sigma, 2.0 * cell)
         reach = _overshoot_cm(sq, kp)
-        accepted = bool(off.mean() <= MAX_OUTLIER_FRACTION and reach <= cell)
+        accepted = bool(off.mean() <= MAX_OUTLIER_FRACTION and reach <= MAX_OVERSHOOT_CELLS * cell)
         if accepted and off.any():
             idx = np.flatnonzero(keep)
             keep[idx[off]] = False
@@ -529,27 +740,59 @@ def measure(
         notes.append(f"superquadric not fitted: {int(keep.sum())} cells, expected at least 11")
     kp, kw = pts[keep], w[keep]
     centroid, axes, _ = principal_axes(kp, kw)
-    up_v = np.asarray(up, dtype=float)
-    up_v = up_v / np.linalg.norm(up_v)
-    use_sq = sq is not None and (extent_method == "superquadric" or
-                                 (extent_method == "auto" and accepted))
-    if use_sq:
-        assert sq is not None
-        verts, _ = superquadric_mesh(sq, 32)
-        axes = _sign_axes(sq.rotation.T.copy())
-        ext = 2.0 * np.asarray(sq.a_cm, dtype=float)
-        height = float(np.ptp(verts @ up_v))
-        diam = float(max(np.ptp(verts @ d) for d in _across(up_v)))
+    axisymmetric = profile is not None and _is_axisymmetric(profile, cell)
+    if extent_method == "auto":
+        method = "superquadric" if (sq is not None and accepted) else \
+            "profile" if axisymmetric else "span"
+    elif extent_method == "superquadric":
+        method = "superquadric" if sq is not None else "span"
+    elif extent_method == "profile":
+        method = "profile" if profile is not None else "span"
     else:
-        gap = gap_cells * cell
-        def span(d: np.ndarray) -> float:
-            return robust_span(kp @ d, kw, trim=trim, gap_cm=gap, max_trim=max_trim)
+        method = "span"
+    gap = gap_cells * cell
 
+    def span(d: np.ndarray) -> float:
+        return robust_span(kp @ d, kw, trim=trim, gap_cm=gap, max_trim=max_trim)
+
+    volume: float | None = None
+    if method == "superquadric":
+        assert sq is not None
+        axes = _sign_axes(sq.rotation.T.copy())
+        q_lo, q_hi = _outermost((kp - sq.centre_cm) @ sq.rotation)
+        hi = np.minimum(sq.a_cm, q_hi)
+        lo = np.minimum(sq.a_cm, -q_lo)
+        ext = hi + lo
+        verts, _ = superquadric_mesh(sq, 32)
+        vq = np.clip((verts - sq.centre_cm) @ sq.rotation, -lo, hi)
+        verts = vq @ sq.rotation.T + sq.centre_cm
+        # nor across or along the vertical (a fit tilted by 2 degrees adds 0.4 cm to a box's height)
+        dirs = np.vstack([up_v, _across(up_v)])
+        c_lo, c_hi = _outermost(kp @ dirs.T)
+        widths = np.minimum(np.ptp(verts @ dirs.T, axis=0), c_hi - c_lo)
+        height, diam = float(widths[0]), float(widths[1:].max())
+    elif method == "profile":
+        assert profile is not None
+        pr = revolution_profile(kp, profile.axis, cell_cm=cell) if profile.rho_cm.size != kp.shape[0] \
+            else profile
+        ax = pr.axis
+        across = axes - np.outer(axes @ ax, ax)  # the moment axes made perpendicular to the axis
+        b1 = across[int(np.argmax(np.linalg.norm(across, axis=1)))]
+        b1 = b1 / np.linalg.norm(b1)
+        axes = _sign_axes(np.stack([ax, b1, np.cross(ax, b1)]))
+        d_rev = pr.diameter_cm()
+        ext = np.array([span(ax), d_rev, d_rev])
+        height = span(up_v)
+        aligned = abs(float(ax @ up_v)) >= math.cos(math.radians(10.0))
+        diam = d_rev if aligned else max(span(d) for d in _across(up_v))
+        volume = pr.volume_cm3()
+    else:
         ext = np.array([span(a) for a in axes])
         height = span(up_v)
         diam = max(span(d) for d in _across(up_v))
     order = np.argsort(ext, kind="stable")[::-1]
-    volume = sq.volume_cm3 if (sq is not None and accepted) else _hull_volume(kp)
+    if volume is None:
+        volume = sq.volume_cm3 if (sq is not None and accepted) else _hull_volume(kp)
     return ShapeReport(
         occupied_cells=m,
         removed_cells=int(m - keep.sum()),
@@ -563,10 +806,38 @@ def measure(
         volume_cm3=volume,
         superquadric=sq,
         primitive=primitive_name(sq) if sq is not None else "unknown",
-        extent_method="superquadric" if use_sq else "span",
+        extent_method=method,
         fit_accepted=accepted,
         notes=tuple(notes),
     )
+
+
+def _is_axisymmetric(profile: RevolutionProfile, cell_cm: float) -> bool:
+    """Whether the profile describes the body (a body of revolution), see AXISYMMETRIC_MAX_*."""
+    return bool(profile.scale_cm <= max(AXISYMMETRIC_MAX_SCALE_CM, cell_cm)
+                and profile.anisotropy_cm <= AXISYMMETRIC_MAX_ANISOTROPY_CM)
+
+
+def _best_profile(points: np.ndarray, weights: np.ndarray, up: np.ndarray, cell_cm: float
+                  ) -> RevolutionProfile:
+    """The revolution profile about whichever of `up` and the three moment axes fits best (the
+    smallest residual scale), so a lying bottle or a tilted can is profiled about its own axis."""
+    _, axes, _ = principal_axes(points, weights)
+    best: RevolutionProfile | None = None
+    for a in (up, *axes):
+        pr = revolution_profile(points, a, cell_cm=cell_cm)
+        if best is None or pr.scale_cm < best.scale_cm:
+            best = pr
+    assert best is not None
+    return best
+
+
+def _outermost(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per column of (N, D) projections (cm): the `OUTERMOST_RANK`-th lowest and highest values
+    (one noise cell alone does not set a size), as (D,) arrays."""
+    v = np.sort(values, axis=0)
+    k = min(v.shape[0], OUTERMOST_RANK) - 1
+    return v[k], v[v.shape[0] - 1 - k]
 
 
 def _overshoot_cm(sq: Superquadric, points: np.ndarray) -> float:

@@ -73,23 +73,7 @@ def _target_errors(obj: str) -> np.ndarray:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("obj", ["mug", "sphere", "cylinder"])
+@pytest.mark.parametrize("obj", ["bottle", "mug", "box", "sphere", "cylinder"])
 def test_target_every_extent_within_1cm(obj: str) -> None:
-    err = _target_errors(obj)
-    assert err.max() <= 1.0, f"{obj}: |extent error| {np.round(err, 2).tolist()} cm"
-
-
-# Where the target is not reached, the test stays, marked as an expected failure that must keep
-# failing (strict): the misses are reported in docs/evaluation.md, not hidden by a looser bound.
-@pytest.mark.slow
-@pytest.mark.parametrize("obj", [
-    pytest.param("box", marks=pytest.mark.xfail(strict=True, reason=(
-        "box: the height (6 cm) comes out 1.39 cm too large in seed 2: its top face is barely "
-        "touched there, and the superquadric rounds the missing corners"))),
-    pytest.param("bottle", marks=pytest.mark.xfail(strict=True, reason=(
-        "bottle: no superquadric fits a bottle, and the moment-axis spans keep the reach's hover "
-        "cells beside the body: a diameter extent comes out up to 2.8 cm too large"))),
-])
-def test_target_not_reached(obj: str) -> None:
     err = _target_errors(obj)
     assert err.max() <= 1.0, f"{obj}: |extent error| {np.round(err, 2).tolist()} cm"

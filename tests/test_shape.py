@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from devices.virtual.hand import sample
 from mapping.errors import MappingError
 from mapping.grid import GridSpec, ProbabilisticMap
 from mapping.sensor_models import make_model
@@ -17,6 +18,7 @@ from mapping.shape import (
     measure,
     primitive_name,
     principal_axes,
+    revolution_profile,
     robust_span,
     superquadric_mesh,
 )
@@ -233,3 +235,103 @@ def test_measure_empty_and_bad_input() -> None:
         measure(np.zeros((5, 3)), cell_cm=0.5, extent_method="pca")
     with pytest.raises(MappingError, match="shape"):
         measure(np.zeros((5, 2)), cell_cm=0.5)
+
+
+def revolution_surface(knots: list[tuple[float, float]], n: int, rng: np.random.Generator,
+                       top: bool = True) -> np.ndarray:
+    """(n, 3) points on a solid of revolution standing on the table at (30, 0): side (and top cap),
+    no bottom; knots (h, r) cm with h from 0 up; tracker frame (up is -Z)."""
+    h_k, r_k = np.array(knots).T
+    side_n = n if not top else int(0.9 * n)
+    h = rng.uniform(0.0, h_k[-1], 4 * side_n)
+    r = np.interp(h, h_k, r_k)
+    h, r = h[rng.random(h.size) < r / r_k.max()][:side_n], None  # area grows with the radius
+    r = np.interp(h, h_k, r_k)
+    if top:
+        cap = r_k[-1] * np.sqrt(rng.random(n - side_n))
+        h, r = np.concatenate([h, np.full(cap.size, h_k[-1])]), np.concatenate([r, cap])
+    th = rng.uniform(0.0, 2.0 * np.pi, h.size)
+    return np.stack([30.0 + r * np.cos(th), r * np.sin(th), -h], axis=1)
+
+
+BOTTLE = [(0.0, 3.75), (19.0, 3.75), (21.5, 2.6), (24.0, 1.4), (29.7, 1.4), (30.0, 1.6)]
+
+
+def _bottle_map(seed: int = 3) -> tuple[ProbabilisticMap, np.ndarray]:
+    """A paper-model map of a bottle (no superquadric fits it) with three approach lines from 2 cm
+    beside the body, as a reach leaves them (one sample per cell, cell-centred)."""
+    rng = np.random.default_rng(seed)
+    surf = revolution_surface(BOTTLE, 12000, rng) + rng.normal(0.0, 0.1, (12000, 3))
+    spec = GridSpec((12.5, -17.5, -33.0))
+    lines = []
+    for ang, h in ((1.4, 14.0), (1.7, 16.5), (2.0, 12.0)):  # 0.5 to 2 cm beside the body
+        out = np.array([np.cos(ang), np.sin(ang), 0.0])
+        lines.append(np.array([30.0, 0.0, -h]) + np.outer(np.linspace(4.25, 5.75, 4), out))
+    strays = np.vstack(lines)  # (12, 3), each line from the body outwards
+    strays = spec.cell_centres_ws(spec.cell_index(spec.to_workspace(strays))[0]) + spec.origin
+    pmap = ProbabilisticMap(spec, make_model("paper", 0.2, 0.7), 0.7)
+    pmap.update(np.vstack([surf, np.repeat(strays, 2, axis=0)]))
+    return pmap, strays
+
+
+def test_revolution_profile_of_a_bottle() -> None:
+    pmap, _ = _bottle_map()
+    cells = pmap.occupied_centres_ws_cm() + pmap.spec.origin
+    pr = revolution_profile(cells, (0.0, 0.0, -1.0), cell_cm=0.5)
+    np.testing.assert_allclose(pr.centre_cm[:2], [30.0, 0.0], atol=0.15)  # on the axis
+    assert pr.scale_cm < 0.4 and pr.anisotropy_cm < 0.3
+    assert pr.diameter_cm() == pytest.approx(7.5, abs=0.5)
+    # the slice radii follow the profile: body, then neck
+    h = pr.slice_h_cm - pr.centre_cm[2]  # height above the table (-z) of each slice
+    ok = np.isfinite(pr.slice_radius_cm)
+    truth = np.interp(h[ok], *np.array(BOTTLE).T)
+    assert np.median(np.abs(pr.slice_radius_cm[ok] - truth)) < 0.3
+    solid = np.trapezoid(np.pi * np.interp(np.linspace(0, 30, 601), *np.array(BOTTLE).T) ** 2,
+                         np.linspace(0, 30, 601))
+    assert pr.volume_cm3() == pytest.approx(solid, rel=0.1)
+    with pytest.raises(MappingError, match="axis"):
+        revolution_profile(cells, (0.0, 0.0, 0.0), cell_cm=0.5)
+
+
+def test_measure_drops_the_hover_beside_a_bottle() -> None:
+    pmap, strays = _bottle_map()
+    cells = pmap.occupied_centres_ws_cm() + pmap.spec.origin
+    in_map = (np.abs(cells[:, None, :] - strays[None]).max(axis=2) < 1e-6).any(axis=1)
+    assert in_map.sum() >= 10  # the approach lines are occupied cells of the map
+    r = measure(pmap)
+    assert r.extent_method == "profile" and not r.fit_accepted
+    kept = r.kept_cm + pmap.spec.origin
+    rho = np.hypot(kept[:, 0] - 30.0, kept[:, 1])
+    assert rho.max() < 3.75 + 1.25  # at most a line's first cell, within 2 cells of the body
+    outer = strays.reshape(3, 4, 3)[:, 2:].reshape(-1, 3)  # 1.5 and 2 cm beside the body
+    assert not (np.abs(kept[:, None, :] - outer[None]).max(axis=2) < 1e-6).any()
+    np.testing.assert_allclose(r.extent_cm, [30.0, 7.5, 7.5], atol=1.0)
+    assert r.height_cm == pytest.approx(30.0, abs=1.0)
+    assert r.max_diameter_cm == pytest.approx(7.5, abs=1.0)
+    assert abs(r.principal_axes[0] @ np.array([0.0, 0.0, 1.0])) > 0.99
+    # the raw spans across the axis would keep the hover
+    assert np.ptp(cells[:, 1]) > 7.5 + 1.5
+
+
+def test_anisotropy_tells_a_box_from_a_can() -> None:
+    rng = np.random.default_rng(8)
+    box = box_surface((12.0, 8.0, 6.0), 4000, rng)
+    can = cylinder_surface(3.3, 15.0, 4000, rng)
+    pb = revolution_profile(box, (0.0, 0.0, 1.0), cell_cm=0.5)
+    pc = revolution_profile(can, (0.0, 0.0, 1.0), cell_cm=0.5)
+    assert pc.anisotropy_cm < 0.1 < 0.5 < pb.anisotropy_cm
+    assert pc.diameter_cm() == pytest.approx(6.6, abs=0.2)
+
+
+def test_superquadric_sizes_stop_at_the_cells() -> None:
+    # the virtual Liberty's box explored for 90 s (seed 2): its top face is barely touched and its
+    # bottom never, so the fit's rounded corners would stretch its height past the cells
+    _, _, xyz = sample("box", 90.0, 15.0, 2, 0.2)
+    pmap = ProbabilisticMap(GridSpec((12.5, -17.5, -33.0)), make_model("paper", 0.2, 0.7), 0.7)
+    pmap.update(xyz)
+    r = measure(pmap)
+    assert r.extent_method == "superquadric" and r.primitive == "box"
+    spans = np.ptp(r.kept_cm @ r.principal_axes.T, axis=0)
+    assert np.all(r.extent_cm <= spans + 1e-9)
+    np.testing.assert_allclose(r.extent_cm, [12.0, 8.0, 6.0], atol=1.0)
+    assert r.height_cm == pytest.approx(6.0, abs=1.0)
