@@ -221,14 +221,14 @@ def test_fuse_cloud_adds_vision_evidence(tmp_path: Path, capsys: pytest.CaptureF
 def test_progress_shows_only_for_long_jobs() -> None:
     import io
 
-    from app.commands.map import _Progress
+    from app.progress import StderrProgress
 
     quiet = io.StringIO()
-    p = _Progress(quiet, enabled=True, after_s=3600.0)
+    p = StderrProgress(quiet, "graspmap map", enabled=True, after_s=3600.0)
     p("mapping", 0.5)
     assert quiet.getvalue() == ""
     loud = io.StringIO()
-    p = _Progress(loud, enabled=True, after_s=0.0)
+    p = StderrProgress(loud, "graspmap map", enabled=True, after_s=0.0)
     p("reading", 0.25)
     p.done()
     assert loud.getvalue() == "graspmap map: reading  25.0%\n"

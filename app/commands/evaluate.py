@@ -7,9 +7,8 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any
 
 from app.config import ConfigError, load_config
 from app.evaluate import (
@@ -21,38 +20,9 @@ from app.evaluate import (
     sweep_cases,
     sweep_summary,
 )
+from app.progress import StderrProgress
 from devices.virtual.objects import OBJECTS
 from mapping.sensor_models import MODEL_NAMES
-
-
-class _Progress:
-    """`label NN%` on stderr once the job has run for `after_s` (short runs stay quiet)."""
-
-    def __init__(self, stream: TextIO, enabled: bool, after_s: float = 2.0) -> None:
-        self.stream = stream
-        self.enabled = enabled
-        self.after_s = after_s
-        self.t0 = time.monotonic()
-        self.tty = bool(getattr(stream, "isatty", lambda: False)())
-        self._last = -1e9
-        self.printed = False
-
-    def __call__(self, what: str, fraction: float) -> None:
-        now = time.monotonic()
-        if not self.enabled or now - self.t0 < self.after_s:
-            return
-        if now - self._last < (0.5 if self.tty else 5.0) and fraction < 1.0:
-            return
-        self._last = now
-        text = f"graspmap evaluate: {what} {100.0 * fraction:5.1f}%"
-        self.stream.write(("\r" + text.ljust(60)) if self.tty else (text + "\n"))
-        self.stream.flush()
-        self.printed = True
-
-    def done(self) -> None:
-        if self.printed and self.tty:
-            self.stream.write("\n")
-            self.stream.flush()
 
 
 def _names(text: str | None, known: tuple[str, ...], what: str) -> list[str]:
@@ -105,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
     if not args.noise_cm >= 0:
         raise ConfigError(f"--noise-cm is {args.noise_cm}, expected >= 0")
     cfg = load_config(args.config, {"cell_cm": args.cell_cm})
-    progress = _Progress(sys.stderr, not args.no_progress)
+    progress = StderrProgress(sys.stderr, "graspmap evaluate", enabled=not args.no_progress)
     cases = default_cases(objects, models, args.seconds, args.seeds, args.noise_cm, cfg.cell_cm)
     sweeps = sweep_cases(objects, models, args.seeds) if args.sweep else {}
     total = len(cases) + sum(len(c) for c in sweeps.values())

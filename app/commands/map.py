@@ -6,44 +6,16 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any
 
 import numpy as np
 
 from app.config import ExperimentConfig, load_config
+from app.progress import StderrProgress
 from mapping.errors import MappingError
 from mapping.grid import GridSpec, ProbabilisticMap, UpdateStats
 from mapping.sensor_models import MODEL_NAMES, make_model
-
-
-class _Progress:
-    """Progress on stderr, only once the job has run for `after_s` (short jobs stay quiet)."""
-
-    def __init__(self, stream: TextIO, enabled: bool, after_s: float = 2.0) -> None:
-        self.stream = stream
-        self.enabled = enabled
-        self.after_s = after_s
-        self.t0 = time.monotonic()
-        self._last = -1e9
-        self.printed = False
-        self.tty = bool(getattr(stream, "isatty", lambda: False)())
-
-    def __call__(self, what: str, fraction: float) -> None:
-        now = time.monotonic()
-        if not self.enabled or now - self.t0 < self.after_s or now - self._last < (0.5 if self.tty else 5.0):
-            return
-        self._last = now
-        text = f"graspmap map: {what} {100.0 * min(max(fraction, 0.0), 1.0):5.1f}%"
-        self.stream.write(("\r" + text) if self.tty else (text + "\n"))
-        self.stream.flush()
-        self.printed = True
-
-    def done(self) -> None:
-        if self.printed and self.tty:
-            self.stream.write("\n")
-            self.stream.flush()
 
 
 def add_parser(subparsers: Any) -> None:
@@ -84,7 +56,7 @@ def interval_bounds(t_s: np.ndarray, interval_s: float) -> np.ndarray:
 
 
 def build_map(cfg: ExperimentConfig, xyz_cm: np.ndarray, station: np.ndarray, t_s: np.ndarray, *,
-              cloud: Path | None = None, progress: _Progress | None = None
+              cloud: Path | None = None, progress: StderrProgress | None = None
               ) -> tuple[ProbabilisticMap, UpdateStats, np.ndarray, np.ndarray]:
     """The final map of (N, 3) tracker-cm finger samples, interval by interval.
 
@@ -144,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
         "origin_cm": args.origin, "sensor_model": args.sensor_model,
         "threshold": args.threshold, "interval_s": args.interval,
     })
-    progress = _Progress(sys.stderr, enabled=not args.no_progress)
+    progress = StderrProgress(sys.stderr, "graspmap map", enabled=not args.no_progress)
     loaded = load_samples(args.recording, progress=lambda f: progress("reading", f))
     for w in loaded.warnings:
         print(f"graspmap map: warning: {w}", file=sys.stderr)
