@@ -448,31 +448,25 @@ class VirtualLiberty:
             return None
         return v if v in allowed else None
 
-    def _h_f(self, args: list[str], now: float) -> int:
+    def _switch(self, letter: str, attr: str, args: list[str]) -> int:
+        """A 0/1 setting such as F (binary output) or U (centimetres): query or set."""
         if not args:
-            v = int(self.binary)
-            self._reply("F", False, 0, str(v), struct.pack("<i", v))
+            v = int(getattr(self, attr))
+            self._reply(letter, False, 0, str(v), struct.pack("<i", v))
             return 0
         if len(args) > 1:
             return 5
         v = self._int_arg(args, (0, 1))
         if v is None:
             return 3
-        self.binary = bool(v)
+        setattr(self, attr, bool(v))
         return 0
 
+    def _h_f(self, args: list[str], now: float) -> int:
+        return self._switch("F", "binary", args)
+
     def _h_u(self, args: list[str], now: float) -> int:
-        if not args:
-            v = int(self.metric)
-            self._reply("U", False, 0, str(v), struct.pack("<i", v))
-            return 0
-        if len(args) > 1:
-            return 5
-        v = self._int_arg(args, (0, 1))
-        if v is None:
-            return 3
-        self.metric = bool(v)
-        return 0
+        return self._switch("U", "metric", args)
 
     def _h_r(self, args: list[str], now: float) -> int:
         code = 4 if self.rate_hz == 240 else 3
