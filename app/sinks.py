@@ -5,8 +5,11 @@
 from __future__ import annotations
 
 import argparse
+import logging
 import os
+import shutil
 import socket
+import sys
 import uuid
 from dataclasses import dataclass, field
 from datetime import timedelta
@@ -60,6 +63,9 @@ def free_port(host: str = "127.0.0.1") -> int:
         return int(s.getsockname()[1])
 
 
+log = logging.getLogger(__name__)
+
+
 @dataclass
 class RerunOutput:
     """An open Rerun stream and what it is connected to.
@@ -88,7 +94,10 @@ class RerunOutput:
             self._closed = True
             return
         self._closed = True
-        self.rec.flush(timeout_sec=10.0)
+        try:
+            self.rec.flush(timeout_sec=10.0)
+        except RuntimeError as err:  # a viewer that went away: the file sink is flushed anyway
+            log.warning("Rerun stream: %s (is the viewer still running?)", err)
         if not self.serving:
             self.rec.disconnect()
 
@@ -103,6 +112,19 @@ class RerunOutput:
 
     def __exit__(self, *exc: object) -> None:
         self.shutdown()
+
+
+def _put_rerun_on_path() -> None:
+    """Let Rerun's spawn find the `rerun` viewer installed beside this interpreter.
+
+    Run as `.venv/bin/graspmap` without activating the venv, `rerun` is not on PATH and the spawn
+    fails; rerun-sdk puts the viewer's launcher next to the interpreter that runs us.
+    """
+    if shutil.which("rerun") is not None:
+        return
+    bin_dir = Path(sys.executable).parent
+    if (bin_dir / "rerun").exists() or (bin_dir / "rerun.exe").exists():
+        os.environ["PATH"] = str(bin_dir) + os.pathsep + os.environ.get("PATH", "")
 
 
 def open_output(args: argparse.Namespace, blueprint: rrb.Blueprint, session_dir: Path | None,
@@ -121,6 +143,10 @@ def open_output(args: argparse.Namespace, blueprint: rrb.Blueprint, session_dir:
     if not (save or serve or connect or headless):
         if has_display():
             spawn = True
+            if session_dir is not None:
+                # the viewer may die or be closed mid-session: keep the data in the session too
+                save = Path(session_dir) / "session.rrd"
+                messages.append(f"also saving the recording to {save}")
         else:
             if session_dir is None:
                 raise ConfigError("no display and no session directory: give --save FILE.rrd, "
@@ -155,6 +181,7 @@ def open_output(args: argparse.Namespace, blueprint: rrb.Blueprint, session_dir:
         messages.append(f"native viewer: rerun {server.uri}")
     if spawn:
         port = free_port()
+        _put_rerun_on_path()
         rec.spawn(port=port, connect=False, hide_welcome_screen=True)
         connect = f"rerun+http://127.0.0.1:{port}/proxy"
         messages.append("spawned the Rerun viewer")

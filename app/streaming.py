@@ -5,6 +5,7 @@ All Rerun calls of the project live here; the pipeline hands plain numpy arrays 
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -65,6 +66,8 @@ _EVENT_LEVEL = {
     "frame_gap": "WARN", "error_flag": "WARN", "distortion": "WARN", "skipped_bytes": "WARN",
     "queue_full": "WARN", "warning": "WARN", "reconnected": "WARN",
 }
+
+log = logging.getLogger(__name__)
 
 
 def probability_colours(p: np.ndarray, threshold: float) -> np.ndarray:
@@ -346,7 +349,10 @@ class RerunStreamer:
         self._closed = True
         self.flush_samples()
         if self.rec is not None:
-            self.rec.flush(timeout_sec=10.0)
+            try:
+                self.rec.flush(timeout_sec=10.0)
+            except RuntimeError as err:  # a spawned viewer that died; file sinks are written anyway
+                log.warning("Rerun stream: %s (is the viewer still running?)", err)
 
     def __enter__(self) -> RerunStreamer:
         return self
