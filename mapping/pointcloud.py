@@ -58,6 +58,23 @@ def write_ply(path: str | Path, xyz_cm: np.ndarray, probability: np.ndarray | No
     atomic_write_bytes(Path(path), head + body)
 
 
+def _current_umask() -> int:
+    """The process umask, read without changing it where the OS allows.
+
+    `os.umask(0)` then restoring it would leave a window in which files other threads create get
+    mode 0o666 (the live app writes its recording from another thread).
+    """
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)  # no /proc: the brief swap is the only way before Python 3.13
+    os.umask(mask)
+    return mask
+
+
 def atomic_write_bytes(path: Path, data: bytes) -> None:
     """Write `data` to a temporary file beside `path`, then rename: `path` is never half-written.
 
@@ -71,9 +88,7 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
     except OSError as err:
         raise MappingError(f"cannot write {path}: {err.strerror or err}") from err
     try:
-        umask = os.umask(0)
-        os.umask(umask)
-        os.fchmod(fd, 0o666 & ~umask)
+        os.fchmod(fd, 0o666 & ~_current_umask())
         with os.fdopen(fd, "wb") as f:
             f.write(data)
         os.replace(tmp, path)

@@ -98,3 +98,20 @@ def test_missing_file_and_unknown_suffix(tmp_path: Path) -> None:
     (tmp_path / "c.xyz").write_text("1 2 3\n")
     with pytest.raises(MappingError, match=r"expected \.ply or \.npy"):
         read_cloud(tmp_path / "c.xyz")
+
+
+def test_written_files_get_the_usual_permissions(tmp_path: Path) -> None:
+    import os
+    import stat
+
+    from mapping.pointcloud import atomic_write_bytes
+
+    old = os.umask(0o027)
+    try:
+        out = tmp_path / "x.bin"
+        atomic_write_bytes(out, b"abc")
+        assert stat.S_IMODE(out.stat().st_mode) == 0o640
+        assert os.umask(0o027) == 0o027  # the process umask is left as it was
+    finally:
+        os.umask(old)
+    assert out.read_bytes() == b"abc"
