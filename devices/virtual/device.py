@@ -495,6 +495,13 @@ class VirtualLiberty:
             return None
         return [st] if 1 <= st <= 16 else None
 
+    def _answer_stations(self, letter: str, token: str, stations: list[int],
+                         value: Callable[[int], tuple[str, bytes]]) -> None:
+        """Answer a per-station query (`O1`, `H*`): one reply per station, `*` = active ones."""
+        for st in stations if token != "*" else sorted(self.active):
+            text, body = value(st)
+            self._reply(letter, False, st, text, body)
+
     def _h_o(self, args: list[str], now: float) -> int:
         if not args:
             return 4
@@ -502,10 +509,9 @@ class VirtualLiberty:
         if sts is None:
             return 2
         if len(args) == 1:
-            for st in sts if args[0] != "*" else sorted(self.active):
-                items = self.items[st]
-                self._reply("O", False, st, ",".join(str(i) for i in items),
-                            struct.pack(f"<{len(items)}i", *items))
+            self._answer_stations("O", args[0], sts, lambda st: (
+                ",".join(str(i) for i in self.items[st]),
+                struct.pack(f"<{len(self.items[st])}i", *self.items[st])))
             return 0
         try:
             items = tuple(int(a) for a in args[1:])
@@ -524,10 +530,9 @@ class VirtualLiberty:
         if sts is None:
             return 2
         if len(args) == 1:
-            for st in sts if args[0] != "*" else sorted(self.active):
-                h = self.hemisphere[st]
-                self._reply("H", False, st, ",".join(f"{v:.3f}" for v in h),
-                            struct.pack("<3f", *h))
+            self._answer_stations("H", args[0], sts, lambda st: (
+                ",".join(f"{v:.3f}" for v in self.hemisphere[st]),
+                struct.pack("<3f", *self.hemisphere[st])))
             return 0
         if len(args) < 4:
             return 4
