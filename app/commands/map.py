@@ -139,7 +139,7 @@ def run(args: argparse.Namespace) -> int:
     if others:
         lines.insert(1, f"samples of other stations (not fingers): {others}")
     if args.export is not None:
-        export_npz(args.export, pmap, samples_used=totals.used, shape=shape if shape else False,
+        export_npz(args.export, pmap, samples_used=totals.used, shape=shape if shape is not None else False,
                    extra={"centroid_history_cm": history, "centroid_history_t_s": history_t,
                           "sensor_model": cfg.sensor_model, "sigma_cm": cfg.sigma_cm})
         lines.append(f"wrote {args.export}")
