@@ -71,17 +71,23 @@ def _feed(pool: np.ndarray, n: int) -> Iterator[np.ndarray]:
     while done < n:
         start = done % pool.shape[0]
         take = min(FEED, n - done, pool.shape[0] - start)
-        yield pool[start:start + take]
+        yield pool[start : start + take]
         done += take
 
 
 def _row(name: str, samples: int, seconds: float, note: str = "") -> dict[str, Any]:
-    return {"name": name, "samples": int(samples), "seconds": seconds,
-            "samples_per_s": samples / seconds if seconds > 0 else math.inf, "note": note}
+    return {
+        "name": name,
+        "samples": int(samples),
+        "seconds": seconds,
+        "samples_per_s": samples / seconds if seconds > 0 else math.inf,
+        "note": note,
+    }
 
 
-def time_update(n: int, cell_cm: float = 0.5, pool: np.ndarray | None = None,
-                passes: int = 1) -> dict[str, Any]:
+def time_update(
+    n: int, cell_cm: float = 0.5, pool: np.ndarray | None = None, passes: int = 1
+) -> dict[str, Any]:
     """The paper update (sigma 0.2 cm) of `n` samples on a fresh map; the last of `passes` is timed."""
     pool = exploration_samples(min(n, POOL)) if pool is None else pool
     m = ProbabilisticMap(GridSpec(ORIGIN_CM, 35.0, cell_cm), PaperModel(0.2), 0.7)
@@ -93,8 +99,9 @@ def time_update(n: int, cell_cm: float = 0.5, pool: np.ndarray | None = None,
             m.update(chunk)
             seconds += time.perf_counter() - t0
     label = "first pass" if passes == 1 else f"pass {passes} (map already holds the samples)"
-    return _row(f"paper update, {cell_cm * 10:g} mm cells", n, seconds,
-                f"{label}; {m.occupied_count} occupied")
+    return _row(
+        f"paper update, {cell_cm * 10:g} mm cells", n, seconds, f"{label}; {m.occupied_count} occupied"
+    )
 
 
 def python_loop_eq3(points: np.ndarray, spec: GridSpec, sigma_cm: float = 0.2) -> list[float]:
@@ -140,8 +147,9 @@ def time_octomap(n: int) -> dict[str, Any]:
     tree = pyoctomap.OcTree(0.5)
     t0 = time.perf_counter()
     tree.updateNodes(pts.tolist(), True)  # a list is faster to iterate in pyoctomap than an array
-    return _row("OctoMap updateNodes (pyoctomap)", n, time.perf_counter() - t0,
-                f"0.5 cm leaves; {tree.size()} nodes")
+    return _row(
+        "OctoMap updateNodes (pyoctomap)", n, time.perf_counter() - t0, f"0.5 cm leaves; {tree.size()} nodes"
+    )
 
 
 def time_load(rows: int, repeat: int = 1) -> dict[str, Any]:
@@ -150,9 +158,12 @@ def time_load(rows: int, repeat: int = 1) -> dict[str, Any]:
     from devices.recording import bench_load
 
     res = bench_load(rows, repeat=repeat)
-    row = _row("load_samples, recorder CSV", rows, res["load_s"],
-               f"{res['bytes'] / 1e6:.0f} MB, 10 columns, exact floats; first load "
-               f"{res['first_load_s']:.2f} s")
+    row = _row(
+        "load_samples, recorder CSV",
+        rows,
+        res["load_s"],
+        f"{res['bytes'] / 1e6:.0f} MB, 10 columns, exact floats; first load {res['first_load_s']:.2f} s",
+    )
     row["bytes"] = int(res["bytes"])
     row["write_s"] = res["write_s"]
     row["first_load_s"] = res["first_load_s"]
@@ -204,9 +215,11 @@ def time_replay(rows: int) -> dict[str, Any]:
     if delivered != rows or through != rows:
         raise RuntimeError(f"replay bench: {delivered} and {through} samples, expected {rows}")
     batch_note = f"batches of {src.batch_size}"
-    return {"read": _row("replay read, --speed max", rows, read_s, batch_note),
-            "thread": _row("replay through acquisition + queue", rows, thread_s, batch_note),
-            "open_s": open_s}
+    return {
+        "read": _row("replay read, --speed max", rows, read_s, batch_note),
+        "thread": _row("replay through acquisition + queue", rows, thread_s, batch_note),
+        "open_s": open_s,
+    }
 
 
 class _PreloadedReplay:
@@ -237,10 +250,15 @@ def write_samples_csv(path: Path, n: int) -> None:
     import pyarrow.csv as pacsv
 
     xyz = exploration_samples(n, seed=2)
-    table = pa.table({
-        "time_s": np.arange(n) // 3 / 240.0, "sensor": np.tile(np.arange(1, 4), n // 3 + 1)[:n],
-        "x_cm": xyz[:, 0], "y_cm": xyz[:, 1], "z_cm": xyz[:, 2],
-    })
+    table = pa.table(
+        {
+            "time_s": np.arange(n) // 3 / 240.0,
+            "sensor": np.tile(np.arange(1, 4), n // 3 + 1)[:n],
+            "x_cm": xyz[:, 0],
+            "y_cm": xyz[:, 1],
+            "z_cm": xyz[:, 2],
+        }
+    )
     with open(path, "wb") as f:
         f.write(b"time_s,sensor,x_cm,y_cm,z_cm\n")  # pyarrow would quote the names
         pacsv.write_csv(table, f, pacsv.WriteOptions(include_header=False))
@@ -267,11 +285,17 @@ def time_end_to_end(n: int, repeat: int = 1) -> dict[str, Any]:
         write_samples_csv(csv, n)
         # --no-shape: the same job as the OctoMap script (read, insert, summary); the full command
         # adds the superquadric fit of issue 6, timed too
-        ours = _time_process([sys.executable, "-m", "app", "map", str(csv), "--no-progress",
-                              "--no-shape"], repeat)
+        ours = _time_process(
+            [sys.executable, "-m", "app", "map", str(csv), "--no-progress", "--no-shape"], repeat
+        )
         full = _time_process([sys.executable, "-m", "app", "map", str(csv), "--no-progress"], repeat)
-        out: dict[str, Any] = {"samples": n, "graspmap_map_s": ours, "graspmap_map_with_shape_s": full,
-                               "octomap_script_s": None, "ratio_octomap_over_graspmap": None}
+        out: dict[str, Any] = {
+            "samples": n,
+            "graspmap_map_s": ours,
+            "graspmap_map_with_shape_s": full,
+            "octomap_script_s": None,
+            "ratio_octomap_over_graspmap": None,
+        }
         if octomap_available():
             theirs = _time_process([sys.executable, "-c", OCTOMAP_SCRIPT, str(csv)], repeat)
             out["octomap_script_s"] = theirs
@@ -279,11 +303,20 @@ def time_end_to_end(n: int, repeat: int = 1) -> dict[str, Any]:
     return out
 
 
-def run_bench(sizes: Sequence[int], *, loop_samples: int, grid_samples: int,
-              octomap_samples: int, e2e_samples: int, repeat: int = 1,
-              load_rows: int = 0, replay_samples: int = 0,
-              progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+def run_bench(
+    sizes: Sequence[int],
+    *,
+    loop_samples: int,
+    grid_samples: int,
+    octomap_samples: int,
+    e2e_samples: int,
+    repeat: int = 1,
+    load_rows: int = 0,
+    replay_samples: int = 0,
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
     """Every measurement, as a JSON-ready dict (rates in samples per second)."""
+
     def say(what: str) -> None:
         if progress is not None:
             progress(what)
@@ -305,10 +338,12 @@ def run_bench(sizes: Sequence[int], *, loop_samples: int, grid_samples: int,
         "again_5mm": time_update(grid_samples, 0.5, grid_pool, passes=2),
         "again_1mm": time_update(grid_samples, 0.1, grid_pool, passes=2),
     }
-    grids["ratio_first_1mm_over_5mm"] = (grids["first_1mm"]["samples_per_s"]
-                                         / grids["first_5mm"]["samples_per_s"])
-    grids["ratio_again_1mm_over_5mm"] = (grids["again_1mm"]["samples_per_s"]
-                                         / grids["again_5mm"]["samples_per_s"])
+    grids["ratio_first_1mm_over_5mm"] = (
+        grids["first_1mm"]["samples_per_s"] / grids["first_5mm"]["samples_per_s"]
+    )
+    grids["ratio_again_1mm_over_5mm"] = (
+        grids["again_1mm"]["samples_per_s"] / grids["again_5mm"]["samples_per_s"]
+    )
     octo = None
     if octomap_available() and octomap_samples > 0:
         say(f"OctoMap updateNodes, {octomap_samples} samples")
@@ -336,8 +371,10 @@ def run_bench(sizes: Sequence[int], *, loop_samples: int, grid_samples: int,
         "replay": replay,
         "end_to_end": e2e,
         "environment": {
-            "python": platform.python_version(), "numpy": np.__version__,
-            "machine": platform.machine(), "cpus": os.cpu_count(),
+            "python": platform.python_version(),
+            "numpy": np.__version__,
+            "machine": platform.machine(),
+            "cpus": os.cpu_count(),
         },
     }
 
@@ -357,31 +394,39 @@ def format_table(res: dict[str, Any]) -> str:
         rows.append(res["load"])
     if res.get("replay"):
         rows += [res["replay"]["read"], res["replay"]["thread"]]
-    lines = [f"{'measurement':36s} {'samples':>11s} {'seconds':>9s} {'samples/s':>12s}  note",
-             "-" * 100]
+    lines = [f"{'measurement':36s} {'samples':>11s} {'seconds':>9s} {'samples/s':>12s}  note", "-" * 100]
     for r in rows:
-        lines.append(f"{r['name']:36s} {r['samples']:11d} {r['seconds']:9.3f} {_rate(r['samples_per_s'])}"
-                     f"  {r['note']}")
+        lines.append(
+            f"{r['name']:36s} {r['samples']:11d} {r['seconds']:9.3f} {_rate(r['samples_per_s'])}  {r['note']}"
+        )
     lines.append("-" * 100)
     lines.append(f"vectorised update / Python loop: {res['ratio_update_over_loop']:.0f}x")
-    lines.append(f"1 mm / 5 mm grid rate: first pass {g['ratio_first_1mm_over_5mm']:.2f}, "
-                 f"map already holding the samples {g['ratio_again_1mm_over_5mm']:.2f}")
+    lines.append(
+        f"1 mm / 5 mm grid rate: first pass {g['ratio_first_1mm_over_5mm']:.2f}, "
+        f"map already holding the samples {g['ratio_again_1mm_over_5mm']:.2f}"
+    )
     if res["ratio_update_over_octomap"] is not None:
         lines.append(f"vectorised update / OctoMap updateNodes: {res['ratio_update_over_octomap']:.1f}x")
     else:
         lines.append("OctoMap: not measured (pip install 'graspmap[bench]' for pyoctomap)")
     ld = res.get("load")
     if ld:
-        lines.append(f"CSV load: {ld['samples']} rows in {ld['seconds']:.2f} s, target "
-                     f"{ld['target_s']:.2f} s (2.6 M rows/s): ratio {ld['ratio_over_target']:.2f} "
-                     f"(<= 1 meets it)")
+        lines.append(
+            f"CSV load: {ld['samples']} rows in {ld['seconds']:.2f} s, target "
+            f"{ld['target_s']:.2f} s (2.6 M rows/s): ratio {ld['ratio_over_target']:.2f} "
+            f"(<= 1 meets it)"
+        )
     e = res["end_to_end"]
     if e:
-        text = (f"end to end, {e['samples']} samples CSV: graspmap map --no-shape "
-                f"{e['graspmap_map_s']:.2f} s (with the shape fit {e['graspmap_map_with_shape_s']:.2f} s)")
+        text = (
+            f"end to end, {e['samples']} samples CSV: graspmap map --no-shape "
+            f"{e['graspmap_map_s']:.2f} s (with the shape fit {e['graspmap_map_with_shape_s']:.2f} s)"
+        )
         if e["octomap_script_s"] is not None:
-            text += (f", pyarrow + OctoMap script {e['octomap_script_s']:.2f} s "
-                     f"(ratio {e['ratio_octomap_over_graspmap']:.2f})")
+            text += (
+                f", pyarrow + OctoMap script {e['octomap_script_s']:.2f} s "
+                f"(ratio {e['ratio_octomap_over_graspmap']:.2f})"
+            )
         lines.append(text)
     env = res["environment"]
     lines.append(f"python {env['python']}, numpy {env['numpy']}, {env['machine']}, {env['cpus']} cpus")

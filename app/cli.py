@@ -16,7 +16,14 @@ from app.errors import KNOWN_ERRORS
 
 # Subcommand modules under app.commands, in the order `--help` lists them.
 COMMANDS: tuple[str, ...] = (
-    "demo", "live", "replay", "simulate", "view", "map", "evaluate", "bench",
+    "demo",
+    "live",
+    "replay",
+    "simulate",
+    "view",
+    "map",
+    "evaluate",
+    "bench",
 )
 
 

@@ -111,9 +111,7 @@ def _vec(name: str, value: Any, n: int) -> tuple[float, ...]:
         try:
             value = [float(p) for p in parts]
         except ValueError:
-            raise ConfigError(
-                f"config {name} is {value!r}, expected {n} comma-separated numbers"
-            ) from None
+            raise ConfigError(f"config {name} is {value!r}, expected {n} comma-separated numbers") from None
     if not isinstance(value, list | tuple) or len(value) != n:
         raise ConfigError(f"config {name} is {value!r}, expected {n} numbers")
     return tuple(_num(f"{name}[{i}]", v) for i, v in enumerate(value))
@@ -121,8 +119,16 @@ def _vec(name: str, value: Any, n: int) -> tuple[float, ...]:
 
 def _coerce(name: str, value: Any) -> Any:
     """Turn a TOML or flag value into the field's type, or raise ConfigError naming it."""
-    if name in ("side_cm", "cell_cm", "sigma_cm", "threshold", "p_hit", "interval_s",
-                "rate_hz", "cloud_sigma_cm"):
+    if name in (
+        "side_cm",
+        "cell_cm",
+        "sigma_cm",
+        "threshold",
+        "p_hit",
+        "interval_s",
+        "rate_hz",
+        "cloud_sigma_cm",
+    ):
         return _num(name, value)
     if name in ("origin_cm", "hemisphere"):
         return _vec(name, value, 3)
@@ -150,7 +156,7 @@ def _coerce(name: str, value: Any) -> Any:
         return value
     if name == "fingers":
         if not isinstance(value, Mapping):
-            raise ConfigError(f"config fingers is {value!r}, expected a table station = \"name\"")
+            raise ConfigError(f'config fingers is {value!r}, expected a table station = "name"')
         out: dict[int, str] = {}
         for k, v in value.items():
             try:
@@ -158,9 +164,7 @@ def _coerce(name: str, value: Any) -> Any:
             except (TypeError, ValueError):
                 raise ConfigError(f"config fingers key {k!r} is not a station number 1-16") from None
             if not isinstance(v, str) or not v.isidentifier():
-                raise ConfigError(
-                    f"config fingers.{k} is {v!r}, expected a name of letters, digits and _"
-                )
+                raise ConfigError(f"config fingers.{k} is {v!r}, expected a name of letters, digits and _")
             out[st] = v
         return out
     raise ConfigError(f"unknown config key {name!r}; known keys: {', '.join(sorted(_FIELDS))}")
@@ -168,6 +172,7 @@ def _coerce(name: str, value: Any) -> Any:
 
 def validate(cfg: ExperimentConfig) -> ExperimentConfig:
     """Check ranges and relations; return `cfg` unchanged or raise ConfigError naming the value."""
+
     def need(ok: bool, msg: str) -> None:
         if not ok:
             raise ConfigError(msg)
@@ -175,40 +180,56 @@ def validate(cfg: ExperimentConfig) -> ExperimentConfig:
     need(cfg.side_cm > 0, f"config side_cm is {cfg.side_cm}, expected > 0")
     need(cfg.cell_cm > 0, f"config cell_cm is {cfg.cell_cm}, expected > 0")
     n = cfg.side_cm / cfg.cell_cm
-    need(abs(n - round(n)) < 1e-9 * max(1.0, n),
-         f"config side_cm / cell_cm is {cfg.side_cm} / {cfg.cell_cm}, expected a whole number of cells")
+    need(
+        abs(n - round(n)) < 1e-9 * max(1.0, n),
+        f"config side_cm / cell_cm is {cfg.side_cm} / {cfg.cell_cm}, expected a whole number of cells",
+    )
     need(round(n) <= 2000, f"config side_cm / cell_cm gives {round(n)} cells per axis, expected <= 2000")
     need(cfg.sigma_cm > 0, f"config sigma_cm is {cfg.sigma_cm}, expected > 0")
     need(0.5 < cfg.threshold < 1.0, f"config threshold is {cfg.threshold}, expected 0.5 < threshold < 1")
     need(0.5 < cfg.p_hit < 1.0, f"config p_hit is {cfg.p_hit}, expected 0.5 < p_hit < 1")
     need(cfg.interval_s > 0, f"config interval_s is {cfg.interval_s}, expected > 0")
-    need(cfg.sensor_model in ("paper", "decay", "hit"),
-         f"config sensor_model is {cfg.sensor_model!r}, expected paper, decay or hit")
+    need(
+        cfg.sensor_model in ("paper", "decay", "hit"),
+        f"config sensor_model is {cfg.sensor_model!r}, expected paper, decay or hit",
+    )
     need(len(cfg.fingers) > 0, "config fingers is empty, expected at least one station")
     for st in cfg.fingers:
         need(1 <= st <= 16, f"config fingers station {st}, expected 1-16")
     names = list(cfg.fingers.values())
     need(len(set(names)) == len(names), f"config fingers names {names} repeat, expected distinct")
     need(cfg.rate_hz > 0 and cfg.rate_hz <= 240, f"config rate_hz is {cfg.rate_hz}, expected 0 < rate <= 240")
-    need(cfg.continuous_hz in (None, 120, 240),
-         f"config continuous_hz is {cfg.continuous_hz}, expected 120 or 240")
-    need(cfg.baud in (9600, 19200, 38400, 57600, 115200),
-         f"config baud is {cfg.baud}, expected 9600, 19200, 38400, 57600 or 115200")
+    need(
+        cfg.continuous_hz in (None, 120, 240),
+        f"config continuous_hz is {cfg.continuous_hz}, expected 120 or 240",
+    )
+    need(
+        cfg.baud in (9600, 19200, 38400, 57600, 115200),
+        f"config baud is {cfg.baud}, expected 9600, 19200, 38400, 57600 or 115200",
+    )
     if cfg.reference_station is not None:
-        need(1 <= cfg.reference_station <= 16,
-             f"config reference_station is {cfg.reference_station}, expected 1-16")
-        need(cfg.reference_station not in cfg.fingers,
-             f"config reference_station {cfg.reference_station} is also a finger, expected another station")
-    need(cfg.contact in (None, "stylus", "sync"),
-         f"config contact is {cfg.contact!r}, expected stylus or sync")
+        need(
+            1 <= cfg.reference_station <= 16,
+            f"config reference_station is {cfg.reference_station}, expected 1-16",
+        )
+        need(
+            cfg.reference_station not in cfg.fingers,
+            f"config reference_station {cfg.reference_station} is also a finger, expected another station",
+        )
+    need(
+        cfg.contact in (None, "stylus", "sync"), f"config contact is {cfg.contact!r}, expected stylus or sync"
+    )
     need(cfg.cloud_sigma_cm > 0, f"config cloud_sigma_cm is {cfg.cloud_sigma_cm}, expected > 0")
-    need(cfg.camera_from_tracker is None or cfg.tracker_from_camera is None,
-         "config sets both camera_from_tracker and tracker_from_camera, expected at most one")
+    need(
+        cfg.camera_from_tracker is None or cfg.tracker_from_camera is None,
+        "config sets both camera_from_tracker and tracker_from_camera, expected at most one",
+    )
     return cfg
 
 
-def config_from_mapping(values: Mapping[str, Any], base: ExperimentConfig | None = None,
-                        source: str = "config") -> ExperimentConfig:
+def config_from_mapping(
+    values: Mapping[str, Any], base: ExperimentConfig | None = None, source: str = "config"
+) -> ExperimentConfig:
     """Apply `values` (TOML tables flattened or not) over `base`; unknown keys are errors."""
     flat: dict[str, Any] = {}
     for key, value in values.items():
@@ -231,8 +252,9 @@ def config_from_mapping(values: Mapping[str, Any], base: ExperimentConfig | None
         raise ConfigError(f"{source}: {err}") from None
 
 
-def load_config(path: str | Path | None = None, overrides: Mapping[str, Any] | None = None
-                ) -> ExperimentConfig:
+def load_config(
+    path: str | Path | None = None, overrides: Mapping[str, Any] | None = None
+) -> ExperimentConfig:
     """Defaults, then the TOML file at `path` (if any), then `overrides` (flag values; None = unset).
 
     A `session.toml` written by `to_toml` loads too: its `[config]` table is used.

@@ -84,12 +84,18 @@ class Row:
     def to_dict(self) -> dict[str, object]:
         """JSON-friendly values."""
         out: dict[str, object] = {
-            "object": self.obj, "model": self.model, "setting": self.setting, "seeds": self.seeds,
-            "chamfer_cm": self.chamfer_cm, "precision": self.precision, "coverage": self.coverage,
+            "object": self.obj,
+            "model": self.model,
+            "setting": self.setting,
+            "seeds": self.seeds,
+            "chamfer_cm": self.chamfer_cm,
+            "precision": self.precision,
+            "coverage": self.coverage,
             "centroid_error_cm": self.centroid_error_cm,
             "extent_error_cm": [float(v) for v in self.extent_error_cm],
             "max_abs_extent_error_cm": [float(v) for v in self.max_abs_extent_error_cm],
-            "occupied_cells": self.occupied_cells, "removed_cells": self.removed_cells,
+            "occupied_cells": self.occupied_cells,
+            "removed_cells": self.removed_cells,
             "primitives": list(self.primitives),
         }
         for tol, f in self.f_score.items():
@@ -103,12 +109,10 @@ def _check_names(objects: Sequence[str], models: Sequence[str]) -> None:
             raise MappingError(f"object {o!r} is not known, expected some of {', '.join(OBJECTS)}")
     for m in models:
         if m not in MODEL_NAMES:
-            raise MappingError(f"sensor model {m!r} is not known, expected some of "
-                               f"{', '.join(MODEL_NAMES)}")
+            raise MappingError(f"sensor model {m!r} is not known, expected some of {', '.join(MODEL_NAMES)}")
 
 
-def build_map(case: Case, cfg: ExperimentConfig, rate_hz: float = 15.0
-              ) -> tuple[ProbabilisticMap, int]:
+def build_map(case: Case, cfg: ExperimentConfig, rate_hz: float = 15.0) -> tuple[ProbabilisticMap, int]:
     """The final map of one simulated exploration (all samples, reach included) and its sample count."""
     _, _, xyz = sample(case.obj, case.seconds, rate_hz, case.seed, case.noise_cm)
     spec = GridSpec(cfg.origin_cm, cfg.side_cm, case.cell_cm)
@@ -128,7 +132,8 @@ def run_case(case: Case, cfg: ExperimentConfig | None = None, rate_hz: float = 1
     rng = np.random.default_rng([case.seed, 11])
     surface = obj.surface_points(SURFACE_POINTS, rng, include_bottom=False)
     sc = score(
-        cells, surface,
+        cells,
+        surface,
         signed_distance=obj.signed_distance,
         centroid_cm=pmap.centroid_tracker_cm(),
         true_centroid_cm=obj.solid_centroid_cm,
@@ -136,13 +141,23 @@ def run_case(case: Case, cfg: ExperimentConfig | None = None, rate_hz: float = 1
         true_extent_cm=obj.extent_cm,
         removed_cells=report.removed_cells,
     )
-    return CaseResult(case, sc, np.asarray(report.extent_cm), np.asarray(obj.extent_cm), n,
-                      pmap.samples_used, report.primitive, report.extent_method,
-                      float(report.volume_cm3), float(obj.volume_cm3))
+    return CaseResult(
+        case,
+        sc,
+        np.asarray(report.extent_cm),
+        np.asarray(obj.extent_cm),
+        n,
+        pmap.samples_used,
+        report.primitive,
+        report.extent_method,
+        float(report.volume_cm3),
+        float(obj.volume_cm3),
+    )
 
 
-def run_cases(cases: Sequence[Case], cfg: ExperimentConfig | None = None,
-              progress: Progress | None = None) -> list[CaseResult]:
+def run_cases(
+    cases: Sequence[Case], cfg: ExperimentConfig | None = None, progress: Progress | None = None
+) -> list[CaseResult]:
     """`run_case` for each case in order, reporting `progress(label, fraction)` after each."""
     out: list[CaseResult] = []
     for i, c in enumerate(cases):
@@ -152,8 +167,7 @@ def run_cases(cases: Sequence[Case], cfg: ExperimentConfig | None = None,
     return out
 
 
-def aggregate(results: Iterable[CaseResult], setting: Callable[[Case], str] | None = None
-              ) -> list[Row]:
+def aggregate(results: Iterable[CaseResult], setting: Callable[[Case], str] | None = None) -> list[Row]:
     """Rows averaged over seeds, grouped by (object, model, setting(case)), in first-seen order."""
     groups: dict[tuple[str, str, str], list[CaseResult]] = {}
     for r in results:
@@ -161,38 +175,49 @@ def aggregate(results: Iterable[CaseResult], setting: Callable[[Case], str] | No
         groups.setdefault(key, []).append(r)
     rows: list[Row] = []
     for (obj, model, st), rs in groups.items():
+
         def mean(get: Callable[[CaseResult], float], rs: list[CaseResult] = rs) -> float:
             vals = np.array([get(r) for r in rs], dtype=float)
             return float(np.nanmean(vals)) if np.isfinite(vals).any() else math.nan
+
         ext = np.array([r.scores.extent_error_cm for r in rs], dtype=float)
-        rows.append(Row(
-            obj=obj, model=model, setting=st, seeds=len(rs),
-            chamfer_cm=mean(lambda r: r.scores.chamfer_cm),
-            f_score={t: mean(lambda r, t=t: r.scores.f_score[t]) for t in F_TOLERANCES_CM},
-            precision=mean(lambda r: r.scores.precision),
-            coverage=mean(lambda r: r.scores.coverage),
-            centroid_error_cm=mean(lambda r: r.scores.centroid_error_cm),
-            extent_error_cm=ext.mean(axis=0),
-            max_abs_extent_error_cm=np.abs(ext).max(axis=0),
-            occupied_cells=mean(lambda r: r.scores.occupied_cells),
-            removed_cells=mean(lambda r: r.scores.removed_cells),
-            primitives=tuple(sorted({r.primitive for r in rs})),
-        ))
+        rows.append(
+            Row(
+                obj=obj,
+                model=model,
+                setting=st,
+                seeds=len(rs),
+                chamfer_cm=mean(lambda r: r.scores.chamfer_cm),
+                f_score={t: mean(lambda r, t=t: r.scores.f_score[t]) for t in F_TOLERANCES_CM},
+                precision=mean(lambda r: r.scores.precision),
+                coverage=mean(lambda r: r.scores.coverage),
+                centroid_error_cm=mean(lambda r: r.scores.centroid_error_cm),
+                extent_error_cm=ext.mean(axis=0),
+                max_abs_extent_error_cm=np.abs(ext).max(axis=0),
+                occupied_cells=mean(lambda r: r.scores.occupied_cells),
+                removed_cells=mean(lambda r: r.scores.removed_cells),
+                primitives=tuple(sorted({r.primitive for r in rs})),
+            )
+        )
     return rows
 
 
-def default_cases(objects: Sequence[str], models: Sequence[str], seconds: float = 90.0,
-                  seeds: int = 1, noise_cm: float = 0.2, cell_cm: float = 0.5) -> list[Case]:
+def default_cases(
+    objects: Sequence[str],
+    models: Sequence[str],
+    seconds: float = 90.0,
+    seeds: int = 1,
+    noise_cm: float = 0.2,
+    cell_cm: float = 0.5,
+) -> list[Case]:
     """Every object x model x seed at one setting."""
     _check_names(objects, models)
     if seeds < 1:
         raise MappingError(f"seeds is {seeds}, expected at least 1")
-    return [Case(o, m, seconds, s, noise_cm, cell_cm)
-            for o in objects for m in models for s in range(seeds)]
+    return [Case(o, m, seconds, s, noise_cm, cell_cm) for o in objects for m in models for s in range(seeds)]
 
 
-def sweep_cases(objects: Sequence[str], models: Sequence[str], seeds: int = 1
-                ) -> dict[str, list[Case]]:
+def sweep_cases(objects: Sequence[str], models: Sequence[str], seeds: int = 1) -> dict[str, list[Case]]:
     """One-factor-at-a-time sweeps around the defaults: {"seconds": ..., "noise_cm": ..., "cell_cm": ...}."""
     _check_names(objects, models)
     base = Case(objects[0], models[0])
@@ -218,27 +243,43 @@ def sweep_summary(results: Sequence[CaseResult], factor: str) -> list[dict[str, 
         row_max = np.where(np.isfinite(ext), ext, -np.inf).max(axis=1)  # a run without sizes: -inf
         worst_obj = rs[int(np.argmax(row_max))].case.obj if np.isfinite(ext).any() else ""
         within = float(np.mean(np.all(ext <= 1.0, axis=1)))
-        out.append({
-            "model": model, factor: value, "runs": len(rs),
-            "chamfer_cm": float(np.mean([r.scores.chamfer_cm for r in rs])),
-            "f@0.5": float(np.mean([r.scores.f_score[0.5] for r in rs])),
-            "f@1": float(np.mean([r.scores.f_score[1.0] for r in rs])),
-            "precision": float(np.mean([r.scores.precision for r in rs])),
-            "coverage": float(np.mean([r.scores.coverage for r in rs])),
-            "centroid_error_cm": float(np.mean([r.scores.centroid_error_cm for r in rs])),
-            "mean_abs_extent_error_cm": float(np.nanmean(ext)),
-            "max_abs_extent_error_cm": float(np.nanmax(ext)) if np.isfinite(ext).any() else math.nan,
-            "worst_object": worst_obj,
-            "within_1cm": within,
-            "occupied_cells": float(np.mean([r.scores.occupied_cells for r in rs])),
-        })
+        out.append(
+            {
+                "model": model,
+                factor: value,
+                "runs": len(rs),
+                "chamfer_cm": float(np.mean([r.scores.chamfer_cm for r in rs])),
+                "f@0.5": float(np.mean([r.scores.f_score[0.5] for r in rs])),
+                "f@1": float(np.mean([r.scores.f_score[1.0] for r in rs])),
+                "precision": float(np.mean([r.scores.precision for r in rs])),
+                "coverage": float(np.mean([r.scores.coverage for r in rs])),
+                "centroid_error_cm": float(np.mean([r.scores.centroid_error_cm for r in rs])),
+                "mean_abs_extent_error_cm": float(np.nanmean(ext)),
+                "max_abs_extent_error_cm": float(np.nanmax(ext)) if np.isfinite(ext).any() else math.nan,
+                "worst_object": worst_obj,
+                "within_1cm": within,
+                "occupied_cells": float(np.mean([r.scores.occupied_cells for r in rs])),
+            }
+        )
     return out
 
 
 # --------------------------------------------------------------------------------------- tables
 
-_HEAD = ("object", "model", "Chamfer cm", "F@0.5", "F@1", "precision", "coverage", "centroid cm",
-         "extent error cm (largest first)", "worst abs extent error cm", "occupied", "removed")
+_HEAD = (
+    "object",
+    "model",
+    "Chamfer cm",
+    "F@0.5",
+    "F@1",
+    "precision",
+    "coverage",
+    "centroid cm",
+    "extent error cm (largest first)",
+    "worst abs extent error cm",
+    "occupied",
+    "removed",
+)
 
 
 def format_table(rows: Sequence[Row]) -> str:
@@ -247,25 +288,58 @@ def format_table(rows: Sequence[Row]) -> str:
     for r in rows:
         ext = " / ".join(f"{v:+.2f}" for v in r.extent_error_cm)
         worst = " / ".join(f"{v:.2f}" for v in r.max_abs_extent_error_cm)
-        cells = [r.obj + (f" ({r.setting})" if r.setting else ""), r.model, f"{r.chamfer_cm:.2f}",
-                 f"{r.f_score[0.5]:.2f}", f"{r.f_score[1.0]:.2f}", f"{r.precision:.2f}",
-                 f"{r.coverage:.2f}", f"{r.centroid_error_cm:.2f}", ext, worst,
-                 f"{r.occupied_cells:.0f}", f"{r.removed_cells:.0f}"]
+        cells = [
+            r.obj + (f" ({r.setting})" if r.setting else ""),
+            r.model,
+            f"{r.chamfer_cm:.2f}",
+            f"{r.f_score[0.5]:.2f}",
+            f"{r.f_score[1.0]:.2f}",
+            f"{r.precision:.2f}",
+            f"{r.coverage:.2f}",
+            f"{r.centroid_error_cm:.2f}",
+            ext,
+            worst,
+            f"{r.occupied_cells:.0f}",
+            f"{r.removed_cells:.0f}",
+        ]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
 def format_sweep(summary: Sequence[dict[str, object]], factor: str) -> str:
     """A Markdown table of one sweep's summary."""
-    head = ("model", factor, "Chamfer cm", "F@0.5", "F@1", "precision", "coverage", "centroid cm",
-            "mean abs extent err cm", "max abs extent err cm (object)", "all extents within 1 cm")
+    head = (
+        "model",
+        factor,
+        "Chamfer cm",
+        "F@0.5",
+        "F@1",
+        "precision",
+        "coverage",
+        "centroid cm",
+        "mean abs extent err cm",
+        "max abs extent err cm (object)",
+        "all extents within 1 cm",
+    )
     lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
     for s in summary:
-        lines.append("| " + " | ".join([
-            str(s["model"]), f"{s[factor]:g}", f"{s['chamfer_cm']:.2f}", f"{s['f@0.5']:.2f}",
-            f"{s['f@1']:.2f}", f"{s['precision']:.2f}", f"{s['coverage']:.2f}",
-            f"{s['centroid_error_cm']:.2f}", f"{s['mean_abs_extent_error_cm']:.2f}",
-            f"{s['max_abs_extent_error_cm']:.2f} ({s['worst_object']})",
-            f"{100 * float(s['within_1cm']):.0f}%",  # type: ignore[arg-type]
-        ]) + " |")
+        lines.append(
+            "| "
+            + " | ".join(
+                [
+                    str(s["model"]),
+                    f"{s[factor]:g}",
+                    f"{s['chamfer_cm']:.2f}",
+                    f"{s['f@0.5']:.2f}",
+                    f"{s['f@1']:.2f}",
+                    f"{s['precision']:.2f}",
+                    f"{s['coverage']:.2f}",
+                    f"{s['centroid_error_cm']:.2f}",
+                    f"{s['mean_abs_extent_error_cm']:.2f}",
+                    f"{s['max_abs_extent_error_cm']:.2f} ({s['worst_object']})",
+                    f"{100 * float(s['within_1cm']):.0f}%",  # type: ignore[arg-type]
+                ]
+            )
+            + " |"
+        )
     return "\n".join(lines)

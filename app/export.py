@@ -32,9 +32,13 @@ def _history_arrays(history: Iterable[Any]) -> dict[str, np.ndarray]:
     return {"centroid_history_cm": np.asarray(items, dtype=np.float64).reshape(-1, 3)}
 
 
-def export_arrays(pmap: ProbabilisticMap, *, samples_used: int | None = None,
-                  threshold: float | None = None, shape: ShapeReport | Literal[False] | None = None
-                  ) -> dict[str, np.ndarray]:
+def export_arrays(
+    pmap: ProbabilisticMap,
+    *,
+    samples_used: int | None = None,
+    threshold: float | None = None,
+    shape: ShapeReport | Literal[False] | None = None,
+) -> dict[str, np.ndarray]:
     """The issue-2 npz arrays of `pmap` (centroid in the workspace frame, NaN when none occupied),
     with the measured size and shape of issue 6 (`mapping.shape.measure`, computed when `shape` is
     None; left out when it is False).
@@ -67,10 +71,16 @@ def export_arrays(pmap: ProbabilisticMap, *, samples_used: int | None = None,
     return arrays
 
 
-def export_npz(path: str | Path, pmap: ProbabilisticMap, *, samples_used: int | None = None,
-               extra: Mapping[str, Any] | None = None,
-               centroid_history: Iterable[Any] | None = None,
-               threshold: float | None = None, shape: ShapeReport | Literal[False] | None = None) -> Path:
+def export_npz(
+    path: str | Path,
+    pmap: ProbabilisticMap,
+    *,
+    samples_used: int | None = None,
+    extra: Mapping[str, Any] | None = None,
+    centroid_history: Iterable[Any] | None = None,
+    threshold: float | None = None,
+    shape: ShapeReport | Literal[False] | None = None,
+) -> Path:
     """Write the map to `path` (.npz) atomically and return the path.
 
     Arrays: probability (n, n, n) float64 ([i, j, k] = the cell centred at origin + (i+0.5, j+0.5,
@@ -104,9 +114,14 @@ def _fmt(v: Sequence[float] | np.ndarray) -> str:
     return "(" + ", ".join(f"{float(x):.2f}" for x in v) + ")"
 
 
-def summary_lines(pmap: ProbabilisticMap, *, samples_read: int | None = None,
-                  skipped_nonfinite: int = 0, dropped: Mapping[str, int] | None = None,
-                  mapped: UpdateStats | None = None) -> list[str]:
+def summary_lines(
+    pmap: ProbabilisticMap,
+    *,
+    samples_read: int | None = None,
+    skipped_nonfinite: int = 0,
+    dropped: Mapping[str, int] | None = None,
+    mapped: UpdateStats | None = None,
+) -> list[str]:
     """A few lines for a person: samples read / used / outside / non-finite, occupied cells, centroid.
 
     samples_read: rows of the recording; skipped_nonfinite: rows the loader dropped for NaN/inf;

@@ -74,8 +74,9 @@ def source_models(cfg: ExperimentConfig, *, vision: bool = True) -> dict[str, Se
     return sources
 
 
-def build_fused_map(cfg: ExperimentConfig, cloud_path: str | Path | None = None, *,
-                    cloud_tracker_cm: np.ndarray | None = None) -> FusedMap:
+def build_fused_map(
+    cfg: ExperimentConfig, cloud_path: str | Path | None = None, *, cloud_tracker_cm: np.ndarray | None = None
+) -> FusedMap:
     """A FusedMap with a local map per finger and one for vision, the cloud already inserted.
 
     Give the cloud as a file (`cloud_path`, read by `load_vision_cloud`) or as (N, 3) tracker-frame cm
@@ -91,14 +92,18 @@ def build_fused_map(cfg: ExperimentConfig, cloud_path: str | Path | None = None,
     return fmap
 
 
-def update_fingers(fmap: FusedMap, cfg: ExperimentConfig, xyz_cm: np.ndarray,
-                   station: np.ndarray) -> UpdateStats:
+def update_fingers(
+    fmap: FusedMap, cfg: ExperimentConfig, xyz_cm: np.ndarray, station: np.ndarray
+) -> UpdateStats:
     """Insert mapped finger samples ((N, 3) tracker cm, (N,) station; e.g. a Prepared's map_xyz_cm and
     map_station) into their fingers' local maps; returns the totals over fingers."""
     names = {int(st): cfg.finger_name(st) for st in cfg.fingers}
     per = fmap.update_by_station(xyz_cm, station, names)
-    return UpdateStats(sum(s.used for s in per.values()), sum(s.outside for s in per.values()),
-                       sum(s.nonfinite for s in per.values()))
+    return UpdateStats(
+        sum(s.used for s in per.values()),
+        sum(s.outside for s in per.values()),
+        sum(s.nonfinite for s in per.values()),
+    )
 
 
 def source_cells(fmap: FusedMap, name: str) -> tuple[np.ndarray, np.ndarray]:

@@ -178,8 +178,9 @@ class Session:
             #: the map that is streamed and exported: the fusion of the sources
             self.map = self.fusion.fused()
         else:
-            self.map = ProbabilisticMap(self.spec, make_model(cfg.sensor_model, cfg.sigma_cm,
-                                                              cfg.p_hit), cfg.threshold)
+            self.map = ProbabilisticMap(
+                self.spec, make_model(cfg.sensor_model, cfg.sigma_cm, cfg.p_hit), cfg.threshold
+            )
         #: finger samples inserted / outside the workspace / non-finite (a fused map does not count)
         self.mapped = UpdateStats(0, 0, 0)
         self.pre = SamplePreprocessor(cfg)
@@ -212,8 +213,9 @@ class Session:
         t0 = time.monotonic()
         self.streamer.log_static()
         self.streamer.log_text("session", "session started", 0.0)
-        acq = AcquisitionThread(self.source_factory, self.queue, listeners=self.listeners,
-                                reconnect=self.reconnect)
+        acq = AcquisitionThread(
+            self.source_factory, self.queue, listeners=self.listeners, reconnect=self.reconnect
+        )
         self._acq = acq
         last_progress = t0
         last_samples = 0
@@ -292,9 +294,13 @@ class Session:
         for k, v in prep.dropped.items():
             res.dropped[k] = res.dropped.get(k, 0) + int(v)
         if len(prep.map_t_s):
-            self._pending.append((np.asarray(prep.map_t_s, dtype=np.float64),
-                                  np.asarray(prep.map_xyz_cm, dtype=np.float64).reshape(-1, 3),
-                                  np.asarray(prep.map_station, dtype=np.int64)))
+            self._pending.append(
+                (
+                    np.asarray(prep.map_t_s, dtype=np.float64),
+                    np.asarray(prep.map_xyz_cm, dtype=np.float64).reshape(-1, 3),
+                    np.asarray(prep.map_station, dtype=np.int64),
+                )
+            )
         if prep.object_pose is not None and self.streamer.enabled:
             self._keep_poses(prep)
 
@@ -333,8 +339,11 @@ class Session:
             if self._pending:
                 k_first = math.floor(float(self._pending[0][0].min()) / self.interval_s) + 1
                 if k_first - self._k > MAX_CATCH_UP:
-                    log.warning("device clock jumped to %.1f s: skipping %d empty update intervals",
-                                k_first * self.interval_s, k_first - self._k)
+                    log.warning(
+                        "device clock jumped to %.1f s: skipping %d empty update intervals",
+                        k_first * self.interval_s,
+                        k_first - self._k,
+                    )
                     self._k = k_first
             boundary = self._k * self.interval_s
             self._update(before_s=boundary, t_s=boundary)
@@ -369,14 +378,19 @@ class Session:
             verts, tris = self._shell(centroid)
             self._last_shell_t = t_s
         self._stream_poses()
-        self.streamer.log_update(MapSnapshot(
-            update=res.updates, t_s=float(t_s),
-            occupied_ws_cm=self.map.occupied_centres_ws_cm(),
-            occupied_probability=self.map.occupied_probability(),
-            centroid_ws_cm=centroid, samples_total=int(self.mapped.used),
-            samples_received=res.finger_samples,
-            shell_vertices_cm=verts, shell_triangles=tris,
-        ))
+        self.streamer.log_update(
+            MapSnapshot(
+                update=res.updates,
+                t_s=float(t_s),
+                occupied_ws_cm=self.map.occupied_centres_ws_cm(),
+                occupied_probability=self.map.occupied_probability(),
+                centroid_ws_cm=centroid,
+                samples_total=int(self.mapped.used),
+                samples_received=res.finger_samples,
+                shell_vertices_cm=verts,
+                shell_triangles=tris,
+            )
+        )
         self._stream_sources(float(t_s), res.updates, final)
         if final:
             self.shape_report = self._measure()
@@ -401,8 +415,9 @@ class Session:
         if not self._poses:
             return
         t = np.concatenate([p[0] for p in self._poses])
-        self.streamer.log_object_pose(t, np.concatenate([p[1] for p in self._poses]),
-                                      np.concatenate([p[2] for p in self._poses]))
+        self.streamer.log_object_pose(
+            t, np.concatenate([p[1] for p in self._poses]), np.concatenate([p[2] for p in self._poses])
+        )
         self._poses = []
 
     def _stream_sources(self, t_s: float, update: int, final: bool) -> None:
@@ -445,17 +460,27 @@ class Session:
             from mapping import spherical
         except ImportError:  # pragma: no cover - mapping.spherical not built yet
             return None, None
-        radius, theta, phi = spherical.shell_radius(self.map.probability(), self.spec,
-                                                    centroid_ws_cm, threshold=self.cfg.threshold,
-                                                    n_theta=SHELL_N_THETA, n_phi=SHELL_N_PHI)
+        radius, theta, phi = spherical.shell_radius(
+            self.map.probability(),
+            self.spec,
+            centroid_ws_cm,
+            threshold=self.cfg.threshold,
+            n_theta=SHELL_N_THETA,
+            n_phi=SHELL_N_PHI,
+        )
         verts, tris = spherical.shell_mesh(radius, theta, phi)
         return verts, tris
 
     def _progress(self, elapsed_s: float, rate: float) -> Progress:
-        return Progress(elapsed_s=elapsed_s, sensor_s=self._t_last,
-                        samples=self.result.finger_samples, samples_per_s=rate,
-                        occupied=self.map.occupied_count, queue_depth=self.queue.qsize(),
-                        updates=self.result.updates)
+        return Progress(
+            elapsed_s=elapsed_s,
+            sensor_s=self._t_last,
+            samples=self.result.finger_samples,
+            samples_per_s=rate,
+            occupied=self.map.occupied_count,
+            queue_depth=self.queue.qsize(),
+            updates=self.result.updates,
+        )
 
     # ------------------------------------------------------------------ the end
     def _finish(self, acq: Any, t0: float) -> None:
@@ -528,9 +553,15 @@ class Session:
         if self.fusion is not None:
             extra["sources"] = np.array(self.fusion.names)
         # the shape report of the final update: measured once, the same numbers as the summary
-        export_npz(self.export, self.map, samples_used=self.mapped.used, extra=extra,
-                   centroid_history=self.centroid_history, threshold=self.cfg.threshold,
-                   shape=self.shape_report)
+        export_npz(
+            self.export,
+            self.map,
+            samples_used=self.mapped.used,
+            extra=extra,
+            centroid_history=self.centroid_history,
+            threshold=self.cfg.threshold,
+            shape=self.shape_report,
+        )
 
     def _close_streamer(self) -> None:
         self.streamer.close()

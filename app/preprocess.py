@@ -119,9 +119,12 @@ class SamplePreprocessor:
             absent = keep & (signal < 0)
             _count(dropped, "no_contact_signal", absent)
             _count(dropped, "no_contact", keep & (signal == 0))
-            self._warn_once("no_contact_signal", absent,
-                            f"contact = {cfg.contact!r} but finger records carry no {cfg.contact} item; "
-                            "they are not mapped")
+            self._warn_once(
+                "no_contact_signal",
+                absent,
+                f"contact = {cfg.contact!r} but finger records carry no {cfg.contact} item; "
+                "they are not mapped",
+            )
             keep &= signal > 0
         mapped = fingers.select(keep)
         xyz = mapped.xyz_cm
@@ -157,8 +160,14 @@ class SamplePreprocessor:
             if self.world_from_ref0 is None and self._start_q:
                 self._finish_start_pose()
             mapped, xyz = self._release(empty, dropped, final=True)
-        return Prepared(fingers=empty, map_xyz_cm=xyz, map_station=mapped.station, map_t_s=mapped.t_s,
-                        reference=empty, dropped=dropped)
+        return Prepared(
+            fingers=empty,
+            map_xyz_cm=xyz,
+            map_station=mapped.station,
+            map_t_s=mapped.t_s,
+            reference=empty,
+            dropped=dropped,
+        )
 
     def _warn_once(self, reason: str, mask: np.ndarray, message: str) -> None:
         if mask.any() and reason not in self._warned:
@@ -170,8 +179,9 @@ class SamplePreprocessor:
         """Track the newest device time; a clock reset starts a new reference stream."""
         lo, hi = float(np.min(t_s)), float(np.max(t_s))
         if lo < self._newest_t - CLOCK_RESET_S:
-            log.warning("device clock went back from %.3f s to %.3f s: reference stream restarted",
-                        self._newest_t, lo)
+            log.warning(
+                "device clock went back from %.3f s to %.3f s: reference stream restarted", self._newest_t, lo
+            )
             self._ref_t, self._ref_f = np.empty(0), np.empty(0, dtype=np.int64)
             self._ref_r, self._ref_p = np.empty((0, 3, 3)), np.empty((0, 3))
             self._held = None
@@ -216,12 +226,14 @@ class SamplePreprocessor:
         q = np.asarray(self._start_q)
         q = q * np.where(q @ q[0] < 0, -1.0, 1.0)[:, None]  # q and -q are one rotation
         mean_q = q.mean(axis=0)
-        self.world_from_ref0 = Pose.from_quat_wxyz(mean_q / np.linalg.norm(mean_q),
-                                                   np.asarray(self._start_p).mean(axis=0))
+        self.world_from_ref0 = Pose.from_quat_wxyz(
+            mean_q / np.linalg.norm(mean_q), np.asarray(self._start_p).mean(axis=0)
+        )
         self._start_q, self._start_p = [], []
 
-    def _release(self, new: SampleBatch, dropped: dict[str, int], *, final: bool
-                 ) -> tuple[SampleBatch, np.ndarray]:
+    def _release(
+        self, new: SampleBatch, dropped: dict[str, int], *, final: bool
+    ) -> tuple[SampleBatch, np.ndarray]:
         """The finger samples whose reference pose is known now, and their object-frame cm (K, 3)."""
         pending = new if self._held is None else SampleBatch.concat([self._held, new])
         self._held = None
@@ -231,11 +243,15 @@ class SamplePreprocessor:
         if self.world_from_ref0 is None:
             # the start pose is not measured yet: wait for it, a little
             young = ~np.full(len(pending), final) & (
-                newest - pending.t_s <= START_POSE_WINDOW_S + REFERENCE_MAX_GAP_S)
+                newest - pending.t_s <= START_POSE_WINDOW_S + REFERENCE_MAX_GAP_S
+            )
             _count(dropped, "no_reference", ~young)
-            self._warn_once("no_reference", ~young,
-                            f"no sample of reference station {self.cfg.reference_station} yet; "
-                            "finger samples are not mapped until one arrives")
+            self._warn_once(
+                "no_reference",
+                ~young,
+                f"no sample of reference station {self.cfg.reference_station} yet; "
+                "finger samples are not mapped until one arrives",
+            )
             if young.any():
                 self._held = pending.select(young)
             return SampleBatch.empty(), np.empty((0, 3))
@@ -247,9 +263,12 @@ class SamplePreprocessor:
         # a frame-count match normally has gap 0; a large gap means the reference sensor fell silent
         ok = np.abs(self._ref_t[pick] - pending.t_s) <= REFERENCE_MAX_GAP_S
         _count(dropped, "stale_reference", ~ok)
-        self._warn_once("stale_reference", ~ok,
-                        f"reference station {self.cfg.reference_station} sent nothing within "
-                        f"{REFERENCE_MAX_GAP_S} s of some finger samples; they are not mapped")
+        self._warn_once(
+            "stale_reference",
+            ~ok,
+            f"reference station {self.cfg.reference_station} sent nothing within "
+            f"{REFERENCE_MAX_GAP_S} s of some finger samples; they are not mapped",
+        )
         tracker_from_ref = Pose(self._ref_r[pick[ok]], self._ref_p[pick[ok]])
         out = pending.select(ok)
         xyz = object_from_world(self.world_from_ref0, tracker_from_ref).apply(out.xyz_cm).reshape(-1, 3)
@@ -262,8 +281,9 @@ class SamplePreprocessor:
         return out, xyz
 
 
-def _nearest_reference(t_s: np.ndarray, frame: np.ndarray, ref_t: np.ndarray,
-                       ref_frame: np.ndarray) -> np.ndarray:
+def _nearest_reference(
+    t_s: np.ndarray, frame: np.ndarray, ref_t: np.ndarray, ref_frame: np.ndarray
+) -> np.ndarray:
     """(N,) index into the reference samples for each finger sample: same frame count, else nearest t."""
     # nearest in time first (references sorted by time; ties go to the earlier one)
     order = np.argsort(ref_t, kind="stable")

@@ -12,8 +12,7 @@ from typing import TextIO
 class StderrProgress:
     """`<prefix>: <what> NN.N%`, shown only once the job has run for `after_s` seconds."""
 
-    def __init__(self, stream: TextIO, prefix: str, *, enabled: bool = True,
-                 after_s: float = 2.0) -> None:
+    def __init__(self, stream: TextIO, prefix: str, *, enabled: bool = True, after_s: float = 2.0) -> None:
         self.stream = stream
         self.prefix = prefix
         self.enabled = enabled

@@ -31,24 +31,43 @@ SERVER_MEMORY_LIMIT = "512MiB"
 
 def batcher_config() -> rr.ChunkBatcherConfig:
     """Batch rows for up to 2 s (or 4 MiB) before a chunk is cut, so files are not tiny chunks."""
-    return rr.ChunkBatcherConfig(flush_tick=timedelta(seconds=2.0), flush_num_bytes=4 << 20,
-                                 flush_num_rows=1 << 16)
+    return rr.ChunkBatcherConfig(
+        flush_tick=timedelta(seconds=2.0), flush_num_bytes=4 << 20, flush_num_rows=1 << 16
+    )
 
 
 def add_sink_args(parser: argparse.ArgumentParser) -> None:
     """Add --save, --serve, --connect, --headless (and the --serve ports) to a session command."""
     g = parser.add_argument_group("Rerun output (default: spawn a viewer, or save without a display)")
     g.add_argument("--save", metavar="FILE.rrd", type=Path, help="write the recording to this file")
-    g.add_argument("--serve", action="store_true",
-                   help="serve the web viewer on localhost (prints its address)")
-    g.add_argument("--connect", metavar="URL", nargs="?", const=DEFAULT_CONNECT_URL, default=None,
-                   help=f"stream to a running viewer (default {DEFAULT_CONNECT_URL})")
-    g.add_argument("--headless", action="store_true",
-                   help="no viewer; nothing is kept for Rerun unless --save is also given")
-    g.add_argument("--grpc-port", type=int, default=DEFAULT_GRPC_PORT,
-                   help=f"gRPC port for --serve (0 = any free port; default {DEFAULT_GRPC_PORT})")
-    g.add_argument("--web-port", type=int, default=DEFAULT_WEB_PORT,
-                   help=f"web viewer port for --serve (0 = any free port; default {DEFAULT_WEB_PORT})")
+    g.add_argument(
+        "--serve", action="store_true", help="serve the web viewer on localhost (prints its address)"
+    )
+    g.add_argument(
+        "--connect",
+        metavar="URL",
+        nargs="?",
+        const=DEFAULT_CONNECT_URL,
+        default=None,
+        help=f"stream to a running viewer (default {DEFAULT_CONNECT_URL})",
+    )
+    g.add_argument(
+        "--headless",
+        action="store_true",
+        help="no viewer; nothing is kept for Rerun unless --save is also given",
+    )
+    g.add_argument(
+        "--grpc-port",
+        type=int,
+        default=DEFAULT_GRPC_PORT,
+        help=f"gRPC port for --serve (0 = any free port; default {DEFAULT_GRPC_PORT})",
+    )
+    g.add_argument(
+        "--web-port",
+        type=int,
+        default=DEFAULT_WEB_PORT,
+        help=f"web viewer port for --serve (0 = any free port; default {DEFAULT_WEB_PORT})",
+    )
 
 
 def has_display() -> bool:
@@ -127,8 +146,9 @@ def _put_rerun_on_path() -> None:
         os.environ["PATH"] = str(bin_dir) + os.pathsep + os.environ.get("PATH", "")
 
 
-def open_output(args: argparse.Namespace, blueprint: rrb.Blueprint, session_dir: Path | None,
-                *, app_id: str = APP_ID) -> RerunOutput:
+def open_output(
+    args: argparse.Namespace, blueprint: rrb.Blueprint, session_dir: Path | None, *, app_id: str = APP_ID
+) -> RerunOutput:
     """Create the recording stream and its sinks from the parsed sink flags.
 
     With no sink flag: the native viewer when a display exists, otherwise a file
@@ -149,11 +169,15 @@ def open_output(args: argparse.Namespace, blueprint: rrb.Blueprint, session_dir:
                 messages.append(f"also saving the recording to {save}")
         else:
             if session_dir is None:
-                raise ConfigError("no display and no session directory: give --save FILE.rrd, "
-                                  "--serve, --connect or --headless")
+                raise ConfigError(
+                    "no display and no session directory: give --save FILE.rrd, "
+                    "--serve, --connect or --headless"
+                )
             save = Path(session_dir) / "session.rrd"
-            messages.append(f"no display (DISPLAY/WAYLAND_DISPLAY unset): saving the recording to "
-                            f"{save}; open it later with `graspmap view {save}`")
+            messages.append(
+                f"no display (DISPLAY/WAYLAND_DISPLAY unset): saving the recording to "
+                f"{save}; open it later with `graspmap view {save}`"
+            )
     if headless and not (save or serve or connect):
         return RerunOutput(rec=None, messages=["headless: nothing is sent to Rerun"])
 
@@ -172,8 +196,9 @@ def open_output(args: argparse.Namespace, blueprint: rrb.Blueprint, session_dir:
     if serve:
         grpc_port = args.grpc_port or free_port()
         web_port = args.web_port or free_port()
-        server = rr.GrpcServerSink(bind_ip="127.0.0.1", port=grpc_port,
-                                   server_memory_limit=SERVER_MEMORY_LIMIT)
+        server = rr.GrpcServerSink(
+            bind_ip="127.0.0.1", port=grpc_port, server_memory_limit=SERVER_MEMORY_LIMIT
+        )
         sinks.append(server)
         out.grpc_uri = server.uri
         out.web_url = f"http://127.0.0.1:{web_port}/?url={quote(server.uri, safe='')}"

@@ -55,16 +55,31 @@ FIT_MESH_N = 20
 # Finger colours (RGBA), cycled by finger order: cool hues only, so that warm pixels in the
 # viewer are occupied cells (the browser test relies on it).
 _FINGER_COLOURS = np.array(
-    [[60, 160, 230, 255], [90, 200, 90, 255], [170, 90, 210, 255], [40, 200, 190, 255],
-     [120, 120, 240, 255], [150, 220, 150, 255]], dtype=np.uint8)
+    [
+        [60, 160, 230, 255],
+        [90, 200, 90, 255],
+        [170, 90, 210, 255],
+        [40, 200, 190, 255],
+        [120, 120, 240, 255],
+        [150, 220, 150, 255],
+    ],
+    dtype=np.uint8,
+)
 
 # Probability colour ramp (threshold -> 1): yellow, orange, red, dark red.
 _RAMP = np.array([[255, 230, 80], [250, 150, 40], [220, 50, 40], [130, 0, 30]], dtype=np.float64)
 
 _EVENT_LEVEL = {
-    "link_lost": "ERROR", "error": "ERROR", "crash": "ERROR",
-    "frame_gap": "WARN", "error_flag": "WARN", "distortion": "WARN", "skipped_bytes": "WARN",
-    "queue_full": "WARN", "warning": "WARN", "reconnected": "WARN",
+    "link_lost": "ERROR",
+    "error": "ERROR",
+    "crash": "ERROR",
+    "frame_gap": "WARN",
+    "error_flag": "WARN",
+    "distortion": "WARN",
+    "skipped_bytes": "WARN",
+    "queue_full": "WARN",
+    "warning": "WARN",
+    "reconnected": "WARN",
 }
 
 log = logging.getLogger(__name__)
@@ -125,8 +140,14 @@ class RerunStreamer:
     Time is per thread in Rerun: call every method from one thread (the mapping loop).
     """
 
-    def __init__(self, cfg: ExperimentConfig, rec: rr.RecordingStream | None, *,
-                 flush_s: float = 0.5, flush_rows: int = 1024) -> None:
+    def __init__(
+        self,
+        cfg: ExperimentConfig,
+        rec: rr.RecordingStream | None,
+        *,
+        flush_s: float = 0.5,
+        flush_rows: int = 1024,
+    ) -> None:
         self.cfg = cfg
         self.rec = rec
         self.flush_s = float(flush_s)
@@ -155,21 +176,25 @@ class RerunStreamer:
         rec.log(WORLD, rr.ViewCoordinates.FRD, static=True)
         rec.log(OBJECT, rr.ViewCoordinates.FRD, static=True)
         half = self.cfg.side_cm / 2.0
-        rec.log(WORKSPACE, rr.Boxes3D(centers=[self.origin_cm + half], half_sizes=[[half] * 3],
-                                      colors=[[160, 160, 160, 255]], fill_mode="majorwireframe"),
-                static=True)
+        rec.log(
+            WORKSPACE,
+            rr.Boxes3D(
+                centers=[self.origin_cm + half],
+                half_sizes=[[half] * 3],
+                colors=[[160, 160, 160, 255]],
+                fill_mode="majorwireframe",
+            ),
+            static=True,
+        )
         for i, (_st, name) in enumerate(sorted(self._names.items())):
             colour = _FINGER_COLOURS[i % len(_FINGER_COLOURS)]
-            rec.log(f"{FINGERS}/{name}", rr.Points3D.from_fields(colors=[colour], radii=[0.25]),
-                    static=True)
-        rec.log(CENTROID, rr.Points3D.from_fields(colors=[[20, 20, 20, 255]], radii=[0.6]),
-                static=True)
+            rec.log(f"{FINGERS}/{name}", rr.Points3D.from_fields(colors=[colour], radii=[0.25]), static=True)
+        rec.log(CENTROID, rr.Points3D.from_fields(colors=[[20, 20, 20, 255]], radii=[0.6]), static=True)
         if self.cfg.reference_station is not None:
             # the moving object's frame is drawn as axes; its pose is logged per sample
             rec.log(OBJECT_POSE, rr.TransformAxes3D(axis_length=POSE_AXIS_CM), static=True)
         for axis, colour in zip("xyz", ([220, 60, 60], [60, 180, 60], [60, 90, 230]), strict=True):
-            rec.log(f"{PLOT_CENTROID}/{axis}", rr.SeriesLines(colors=[colour], names=[axis]),
-                    static=True)
+            rec.log(f"{PLOT_CENTROID}/{axis}", rr.SeriesLines(colors=[colour], names=[axis]), static=True)
 
     # ------------------------------------------------------------------ samples
     def log_samples(self, fingers: SampleBatch) -> None:
@@ -179,8 +204,7 @@ class RerunStreamer:
         for st in np.unique(fingers.station):
             self._buf.setdefault(int(st), []).append(fingers.select(fingers.station == st))
         self._buf_rows += len(fingers)
-        if (self._buf_rows >= self.flush_rows
-                or time.monotonic() - self._buf_since >= self.flush_s):
+        if self._buf_rows >= self.flush_rows or time.monotonic() - self._buf_since >= self.flush_s:
             self.flush_samples()
 
     def flush_samples(self) -> None:
@@ -219,8 +243,10 @@ class RerunStreamer:
         half = [[cell / 2.0] * 3]
         centres = np.asarray(snap.occupied_ws_cm, dtype=np.float64).reshape(-1, 3)
         colours = probability_colours(snap.occupied_probability, self.cfg.threshold)
-        rec.log(OCCUPIED, rr.Boxes3D(centers=centres + self.origin_cm, half_sizes=half,
-                                     colors=colours, fill_mode="solid"))
+        rec.log(
+            OCCUPIED,
+            rr.Boxes3D(centers=centres + self.origin_cm, half_sizes=half, colors=colours, fill_mode="solid"),
+        )
         c_ws = np.asarray(snap.centroid_ws_cm, dtype=np.float64).reshape(3)
         if np.all(np.isfinite(c_ws)):
             c_tr = c_ws + self.origin_cm
@@ -228,11 +254,15 @@ class RerunStreamer:
             # Only the newest segment is logged; the blueprint shows all of them (whole time range),
             # so the file grows with the number of updates, not with its square.
             if self._last_centroid is not None:
-                rec.log(CENTROID_PATH, rr.LineStrips3D([[self._last_centroid, c_tr]],
-                                                       colors=[[30, 30, 30, 255]], radii=[0.08]))
+                rec.log(
+                    CENTROID_PATH,
+                    rr.LineStrips3D([[self._last_centroid, c_tr]], colors=[[30, 30, 30, 255]], radii=[0.08]),
+                )
             self._last_centroid = c_tr
-            rec.log(OBJECT_OCCUPIED, rr.Boxes3D(centers=centres - c_ws, half_sizes=half,
-                                                colors=colours, fill_mode="solid"))
+            rec.log(
+                OBJECT_OCCUPIED,
+                rr.Boxes3D(centers=centres - c_ws, half_sizes=half, colors=colours, fill_mode="solid"),
+            )
             for axis, v in zip("xyz", c_ws, strict=True):
                 rec.log(f"{PLOT_CENTROID}/{axis}", rr.Scalars(float(v)))
         else:
@@ -241,15 +271,21 @@ class RerunStreamer:
         if snap.shell_vertices_cm is not None and snap.shell_triangles is not None:
             tris = np.asarray(snap.shell_triangles, dtype=np.uint32).reshape(-1, 3)
             verts = np.asarray(snap.shell_vertices_cm, dtype=np.float32).reshape(-1, 3)
-            rec.log(OBJECT_SHELL, rr.Mesh3D(vertex_positions=np.nan_to_num(verts),
-                                            triangle_indices=tris,
-                                            albedo_factor=[120, 170, 230, 140]))
+            rec.log(
+                OBJECT_SHELL,
+                rr.Mesh3D(
+                    vertex_positions=np.nan_to_num(verts),
+                    triangle_indices=tris,
+                    albedo_factor=[120, 170, 230, 140],
+                ),
+            )
         rec.log(PLOT_OCCUPIED, rr.Scalars(float(snap.occupied_count)))
         rec.log(PLOT_SAMPLES, rr.Scalars(float(snap.samples_total)))
         self.updates_sent += 1
 
-    def log_source_map(self, name: str, t_s: float, update: int, occupied_ws_cm: np.ndarray,
-                       probability: np.ndarray) -> None:
+    def log_source_map(
+        self, name: str, t_s: float, update: int, occupied_ws_cm: np.ndarray, probability: np.ndarray
+    ) -> None:
         """A per-source local map (issue 5 fusion) under `world/map/sources/<name>`.
 
         occupied_ws_cm: (M, 3) cell centres, workspace frame, cm; probability: (M,).
@@ -261,14 +297,16 @@ class RerunStreamer:
         # a colour per source (a finger's own, grey for vision), darker where P is higher: the
         # sources tab shows who found which cell
         p = np.asarray(probability, dtype=np.float64).reshape(-1)
-        shade = 1.0 - 0.5 * np.clip((p - self.cfg.threshold) / max(1e-9, 1.0 - self.cfg.threshold),
-                                    0.0, 1.0)
+        shade = 1.0 - 0.5 * np.clip((p - self.cfg.threshold) / max(1e-9, 1.0 - self.cfg.threshold), 0.0, 1.0)
         colours = np.empty((p.shape[0], 4), dtype=np.uint8)
         colours[:, :3] = np.round(self._source_rgb(name)[None, :] * shade[:, None]).astype(np.uint8)
         colours[:, 3] = 255
-        self.rec.log(f"{SOURCES}/{name}", rr.Boxes3D(
-            centers=centres, half_sizes=[[self.cfg.cell_cm / 2.0] * 3], colors=colours,
-            fill_mode="solid"))
+        self.rec.log(
+            f"{SOURCES}/{name}",
+            rr.Boxes3D(
+                centers=centres, half_sizes=[[self.cfg.cell_cm / 2.0] * 3], colors=colours, fill_mode="solid"
+            ),
+        )
 
     def _source_rgb(self, name: str) -> np.ndarray:
         """(3,) float RGB of a fusion source: the finger's trail colour, grey for anything else."""
@@ -277,8 +315,7 @@ class RerunStreamer:
                 return _FINGER_COLOURS[i % len(_FINGER_COLOURS), :3].astype(np.float64)
         return np.array([170.0, 170.0, 170.0])
 
-    def log_object_pose(self, t_s: np.ndarray, translation_cm: np.ndarray,
-                        quat_wxyz: np.ndarray) -> None:
+    def log_object_pose(self, t_s: np.ndarray, translation_cm: np.ndarray, quat_wxyz: np.ndarray) -> None:
         """Poses of a moving object (issue 5) as `world/object_pose` Transform3D columns.
 
         t_s: (N,) device time; translation_cm: (N, 3) tracker frame; quat_wxyz: (N, 4) scalar first
@@ -295,11 +332,13 @@ class RerunStreamer:
             indexes=[rr.TimeColumn(SENSOR_TIME, duration=t)],
             columns=rr.Transform3D.columns(
                 translation=np.asarray(translation_cm, dtype=np.float64).reshape(-1, 3),
-                quaternion=quat_xyzw_from_wxyz(q).reshape(-1, 4)),
+                quaternion=quat_xyzw_from_wxyz(q).reshape(-1, 4),
+            ),
         )
 
-    def log_shape(self, report: ShapeReport, centroid_ws_cm: np.ndarray, t_s: float, update: int,
-                  *, final: bool = False) -> None:
+    def log_shape(
+        self, report: ShapeReport, centroid_ws_cm: np.ndarray, t_s: float, update: int, *, final: bool = False
+    ) -> None:
         """The measured shape (issue 6): `object/fit` (superquadric Mesh3D, object frame) and its
         numbers as `object/fit/summary` (TextDocument); at the final update also as `log` lines.
 
@@ -317,9 +356,14 @@ class RerunStreamer:
             verts, tris = superquadric_mesh(report.superquadric, FIT_MESH_N)
             # an accepted fit in green, one the measurement did not trust in grey
             colour = [80, 200, 120, 110] if report.fit_accepted else [150, 150, 150, 90]
-            rec.log(OBJECT_FIT, rr.Mesh3D(vertex_positions=(verts - c_ws).astype(np.float32),
-                                          triangle_indices=np.asarray(tris, dtype=np.uint32),
-                                          albedo_factor=colour))
+            rec.log(
+                OBJECT_FIT,
+                rr.Mesh3D(
+                    vertex_positions=(verts - c_ws).astype(np.float32),
+                    triangle_indices=np.asarray(tris, dtype=np.uint32),
+                    albedo_factor=colour,
+                ),
+            )
         else:
             rec.log(OBJECT_FIT, rr.Clear(recursive=False))
         lines = report.summary_lines()
@@ -369,8 +413,9 @@ def _trail(seconds: float) -> rrb.VisibleTimeRanges:
     )
 
 
-def make_blueprint(cfg: ExperimentConfig, *, trail_s: float = TRAIL_S,
-                   extra_overrides: Mapping[str, object] | None = None) -> rrb.Blueprint:
+def make_blueprint(
+    cfg: ExperimentConfig, *, trail_s: float = TRAIL_S, extra_overrides: Mapping[str, object] | None = None
+) -> rrb.Blueprint:
     """The default layout: world and object 3D views, plots, event log; time panel on sensor_time.
 
     Finger entities show the last `trail_s` seconds of samples; the centroid path shows every segment
@@ -392,22 +437,30 @@ def make_blueprint(cfg: ExperimentConfig, *, trail_s: float = TRAIL_S,
             rrb.Vertical(
                 rrb.Tabs(
                     # the fused (or only) map; the per-source local maps would hide it
-                    rrb.Spatial3DView(name="world (tracker frame)", origin=f"/{WORLD}",
-                                      contents=["$origin/**", f"- /{SOURCES}/**"],
-                                      overrides=overrides),  # type: ignore[arg-type]
+                    rrb.Spatial3DView(
+                        name="world (tracker frame)",
+                        origin=f"/{WORLD}",
+                        contents=["$origin/**", f"- /{SOURCES}/**"],
+                        overrides=overrides,
+                    ),  # type: ignore[arg-type]
                     # issue 5: each source's local map (fingers, vision) beside the fused one
-                    rrb.Spatial3DView(name="sources (local maps)", origin=f"/{WORLD}",
-                                      contents=["$origin/**", f"- /{OCCUPIED}"],
-                                      overrides=overrides),  # type: ignore[arg-type]
+                    rrb.Spatial3DView(
+                        name="sources (local maps)",
+                        origin=f"/{WORLD}",
+                        contents=["$origin/**", f"- /{OCCUPIED}"],
+                        overrides=overrides,
+                    ),  # type: ignore[arg-type]
                     active_tab=0,
                 ),
                 rrb.TextLogView(name="events", origin=f"/{LOG}"),
                 row_shares=[3, 1],
             ),
             rrb.Vertical(
-                rrb.Spatial3DView(name="object (centroid frame)", origin=f"/{OBJECT}",
-                                  contents=["$origin/**", f"/{OBJECT_OCCUPIED}", f"/{OBJECT_SHELL}",
-                                            f"/{OBJECT_FIT}"]),
+                rrb.Spatial3DView(
+                    name="object (centroid frame)",
+                    origin=f"/{OBJECT}",
+                    contents=["$origin/**", f"/{OBJECT_OCCUPIED}", f"/{OBJECT_SHELL}", f"/{OBJECT_FIT}"],
+                ),
                 rrb.TextDocumentView(name="shape", origin=f"/{OBJECT_FIT_SUMMARY}"),
                 rrb.TimeSeriesView(name="occupied cells", origin=f"/{PLOT_OCCUPIED}"),
                 rrb.TimeSeriesView(name="samples mapped", origin=f"/{PLOT_SAMPLES}"),

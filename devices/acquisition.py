@@ -135,8 +135,9 @@ class AcquisitionThread:
     def __enter__(self) -> AcquisitionThread:
         return self.start()
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
         self.stop()
 
     # --- worker
@@ -150,8 +151,7 @@ class AcquisitionThread:
                     events = source.events()
                 except LinkError as err:
                     self._drain_events(source)  # what it saw before the drop (frame gaps...)
-                    self._emit(DeviceEvent("link_lost", f"link lost: {err}",
-                                           data={"error": str(err)}))
+                    self._emit(DeviceEvent("link_lost", f"link lost: {err}", data={"error": str(err)}))
                     self._close(source)
                     source = None
                     if not self.reconnect:
@@ -168,16 +168,16 @@ class AcquisitionThread:
                 self._flush(wait_s=0.0)
                 if getattr(source, "exhausted", False):
                     self.exhausted = True
-                    self._emit(DeviceEvent("end", "source exhausted",
-                                           data={"samples": self.samples}))
+                    self._emit(DeviceEvent("end", "source exhausted", data={"samples": self.samples}))
                     break
         except BaseException as err:  # stored and re-raised by the consumer's check()
             self.error = err
             if source is not None:
                 self._drain_events(source)
             log.debug("acquisition thread failed", exc_info=True)
-            self._emit(DeviceEvent(ERROR_KIND, f"acquisition failed: {err}",
-                                   data={"type": type(err).__name__}))
+            self._emit(
+                DeviceEvent(ERROR_KIND, f"acquisition failed: {err}", data={"type": type(err).__name__})
+            )
         finally:
             if source is not None:
                 self._close(source)
@@ -187,8 +187,12 @@ class AcquisitionThread:
             finally:
                 if self._pending:
                     n = sum(len(p) for p in self._pending if isinstance(p, SampleBatch))
-                    log.warning("acquisition stopped with %d item(s) (%d samples) not queued; "
-                                "see AcquisitionThread.undelivered()", len(self._pending), n)
+                    log.warning(
+                        "acquisition stopped with %d item(s) (%d samples) not queued; "
+                        "see AcquisitionThread.undelivered()",
+                        len(self._pending),
+                        n,
+                    )
                 self.done.set()
 
     def _open(self) -> Source:
@@ -220,9 +224,13 @@ class AcquisitionThread:
             self.reconnects += 1
             self._new_connection = True
             down_s = time.monotonic() - t0
-            self._emit(DeviceEvent("reconnected", f"reconnected after {down_s:.1f} s "
-                                   f"({attempt} attempt(s))",
-                                   data={"attempts": attempt, "down_s": down_s}))
+            self._emit(
+                DeviceEvent(
+                    "reconnected",
+                    f"reconnected after {down_s:.1f} s ({attempt} attempt(s))",
+                    data={"attempts": attempt, "down_s": down_s},
+                )
+            )
             return source
 
     def _drain_events(self, source: Source) -> None:
@@ -254,13 +262,18 @@ class AcquisitionThread:
                 offset = self._t_last + max(0.0, now - self._host_last) - t0
             if offset != self._offset_s:
                 self._offset_s = offset
-                self._emit(DeviceEvent(
-                    "time_offset", f"device clock restarted after reconnection: session time "
-                    f"continues with t_s + {offset:.3f} s", t0 + offset, data={"offset_s": offset}))
+                self._emit(
+                    DeviceEvent(
+                        "time_offset",
+                        f"device clock restarted after reconnection: session time "
+                        f"continues with t_s + {offset:.3f} s",
+                        t0 + offset,
+                        data={"offset_s": offset},
+                    )
+                )
         if self._offset_s:
             batch = _shift_time(batch, self._offset_s)
-        self._t_last = max(self._t_last if self._t_last is not None else -np.inf,
-                           float(np.max(batch.t_s)))
+        self._t_last = max(self._t_last if self._t_last is not None else -np.inf, float(np.max(batch.t_s)))
         self._host_last = now
         for listener in self.listeners:
             listener.on_batch(batch)
@@ -325,9 +338,12 @@ class AcquisitionThread:
             return
         self._full = True
         self.queue_full += 1
-        ev = DeviceEvent("queue_full", f"queue full ({self.out_queue.maxsize} items): holding "
-                         f"{held} sample(s) until the consumer catches up",
-                         data={"held_samples": held, "episodes": self.queue_full})
+        ev = DeviceEvent(
+            "queue_full",
+            f"queue full ({self.out_queue.maxsize} items): holding "
+            f"{held} sample(s) until the consumer catches up",
+            data={"held_samples": held, "episodes": self.queue_full},
+        )
         log.warning("%s", ev.message)
         for listener in self.listeners:
             on_event = getattr(listener, "on_event", None)
@@ -338,7 +354,15 @@ class AcquisitionThread:
 
 def _shift_time(batch: SampleBatch, offset_s: float) -> SampleBatch:
     return SampleBatch(
-        t_s=batch.t_s + offset_s, station=batch.station, xyz_cm=batch.xyz_cm, frame=batch.frame,
-        flags=batch.flags, distortion=batch.distortion, stylus=batch.stylus, sync=batch.sync,
-        host_t_s=batch.host_t_s, quat_wxyz=batch.quat_wxyz, euler_deg=batch.euler_deg,
+        t_s=batch.t_s + offset_s,
+        station=batch.station,
+        xyz_cm=batch.xyz_cm,
+        frame=batch.frame,
+        flags=batch.flags,
+        distortion=batch.distortion,
+        stylus=batch.stylus,
+        sync=batch.sync,
+        host_t_s=batch.host_t_s,
+        quat_wxyz=batch.quat_wxyz,
+        euler_deg=batch.euler_deg,
     )

@@ -48,6 +48,7 @@ _U32 = 1 << 32
 
 # --------------------------------------------------------------------------- link budget
 
+
 @dataclass(frozen=True)
 class LinkBudget:
     """Byte rate of a configuration against what the link carries.
@@ -76,12 +77,16 @@ class LinkBudget:
 
     def describe(self) -> str:
         """One line with the numbers."""
-        head = (f"{self.stations} station(s) x {self.records_hz:g} Hz x {self.record_bytes} B "
-                f"= {self.bytes_per_s:,.0f} B/s")
+        head = (
+            f"{self.stations} station(s) x {self.records_hz:g} Hz x {self.record_bytes} B "
+            f"= {self.bytes_per_s:,.0f} B/s"
+        )
         if self.capacity_bytes_per_s is None:
             return head + " (no baud rate on this link: check skipped)"
-        return (head + f" against {self.capacity_bytes_per_s:,.0f} B/s at {self.baud} baud "
-                f"({100 * (self.utilisation or 0):.0f} %)")
+        return (
+            head + f" against {self.capacity_bytes_per_s:,.0f} B/s at {self.baud} baud "
+            f"({100 * (self.utilisation or 0):.0f} %)"
+        )
 
 
 def url_has_baud(url: str) -> bool:
@@ -91,19 +96,25 @@ def url_has_baud(url: str) -> bool:
     return url.split("://", 1)[0].lower() not in NO_BAUD_SCHEMES
 
 
-def link_budget(items: Sequence[int], stations: int, records_hz: float,
-                baud: int | None) -> LinkBudget:
+def link_budget(items: Sequence[int], stations: int, records_hz: float, baud: int | None) -> LinkBudget:
     """Binary byte rate of `stations` records per cycle at `records_hz` cycles per second.
 
     With 8N1 framing a byte costs 10 bits on the wire, so the link carries baud / 10 bytes/s.
     """
     size = record_size(items)
-    return LinkBudget(size, stations, float(records_hz), baud, size * stations * records_hz,
-                      None if baud is None else baud / 10.0)
+    return LinkBudget(
+        size,
+        stations,
+        float(records_hz),
+        baud,
+        size * stations * records_hz,
+        None if baud is None else baud / 10.0,
+    )
 
 
-def output_items(orientation: bool = False, contact: str | None = None,
-                 timestamp: bool = True, distortion: bool = True) -> tuple[int, ...]:
+def output_items(
+    orientation: bool = False, contact: str | None = None, timestamp: bool = True, distortion: bool = True
+) -> tuple[int, ...]:
     """The output list the driver asks for: position 2, [quaternion 7], [timestamp 8], frame 9,
     [stylus 10], [distortion 11], [sync 12], then CR LF 1 (a cheap end-of-record check)."""
     items = [2]
@@ -123,6 +134,7 @@ def output_items(orientation: bool = False, contact: str | None = None,
 
 
 # --------------------------------------------------------------------------- driver
+
 
 class LibertyDriver:
     """A Liberty on `url`, as a source: `open()`, `read(timeout_s)`, `events()`, `close()`.
@@ -160,11 +172,13 @@ class LibertyDriver:
             raise ConfigurationError(f"stations {tuple(stations)!r}: expected numbers 1-16")
         if continuous_hz is not None and continuous_hz not in CONTINUOUS_RATES:
             raise ConfigurationError(
-                f"continuous_hz {continuous_hz!r}: the Liberty streams at 120 or 240 Hz only")
+                f"continuous_hz {continuous_hz!r}: the Liberty streams at 120 or 240 Hz only"
+            )
         if not isinstance(baud, int) or isinstance(baud, bool) or baud <= 0:
             raise ConfigurationError(f"baud {baud!r}: expected a positive integer such as 115200")
-        if continuous_hz is None and not (isinstance(rate_hz, int | float)
-                                          and math.isfinite(rate_hz) and 0 < rate_hz <= 240):
+        if continuous_hz is None and not (
+            isinstance(rate_hz, int | float) and math.isfinite(rate_hz) and 0 < rate_hz <= 240
+        ):
             raise ConfigurationError(f"rate_hz {rate_hz!r}: expected a polling rate in (0, 240]")
         if contact not in (None, "stylus", "sync"):
             raise ConfigurationError(f"contact {contact!r}: expected None, 'stylus' or 'sync'")
@@ -214,7 +228,8 @@ class LibertyDriver:
                 return items, budget, dropped
         raise ConfigurationError(
             f"the link cannot carry this configuration: {budget.describe()}; use fewer stations, "
-            f"a lower rate (polling or R3 = 120 Hz), no orientation, or a higher baud rate")
+            f"a lower rate (polling or R3 = 120 Hz), no orientation, or a higher baud rate"
+        )
 
     def _reset_stream_state(self) -> None:
         self._decoder = LibertyDecoder(self.items, "binary")
@@ -235,11 +250,11 @@ class LibertyDriver:
         self._acquiring = False
 
     # ------------------------------------------------------------------ events
-    def _event(self, kind: str, message: str, t_s: float | None = None, *,
-               level: int | None = None, **data: object) -> None:
+    def _event(
+        self, kind: str, message: str, t_s: float | None = None, *, level: int | None = None, **data: object
+    ) -> None:
         if level is None:
-            level = logging.WARNING if kind in ("warning", "frame_gap", "error_flag") else (
-                logging.INFO)
+            level = logging.WARNING if kind in ("warning", "frame_gap", "error_flag") else (logging.INFO)
         log.log(level, "%s: %s", kind, message)
         with self._lock:
             self._events.append(DeviceEvent(kind, message, t_s, dict(data)))
@@ -298,8 +313,9 @@ class LibertyDriver:
             self.raw_sink(bytes(data))
         return bytes(data)
 
-    def _read_until(self, max_s: float, done: Callable[[bytes], bool] | None = None,
-                    quiet_s: float | None = None) -> bytes:
+    def _read_until(
+        self, max_s: float, done: Callable[[bytes], bool] | None = None, quiet_s: float | None = None
+    ) -> bytes:
         """Collect bytes for up to `max_s`; stop early when `done(data)` holds, or once bytes came
         and then none for `quiet_s`."""
         data = bytearray()
@@ -330,8 +346,9 @@ class LibertyDriver:
         except ImportError:
             pass
         try:
-            self._ser = serial.serial_for_url(self.url, baudrate=self.baud,
-                                              timeout=self.timeout_s, do_not_open=False)
+            self._ser = serial.serial_for_url(
+                self.url, baudrate=self.baud, timeout=self.timeout_s, do_not_open=False
+            )
         except (serial.SerialException, OSError, ValueError) as err:
             raise LinkError(f"cannot open {self.url!r} at {self.baud} baud: {err}") from err
         self._event("connected", f"opened {self.url}", url=self.url)
@@ -355,21 +372,33 @@ class LibertyDriver:
         self._set("Q", 0, essential=False)  # frame count and timestamp from 0
         budget = self.budget
         if budget.capacity_bytes_per_s is None:
-            self._event("warning", f"byte-rate check skipped on {self.url}: {budget.describe()}",
-                        level=logging.INFO, bytes_per_s=budget.bytes_per_s)
+            self._event(
+                "warning",
+                f"byte-rate check skipped on {self.url}: {budget.describe()}",
+                level=logging.INFO,
+                bytes_per_s=budget.bytes_per_s,
+            )
         elif (budget.utilisation or 0) > 0.8:
             self._event("warning", f"link close to full: {budget.describe()}")
         if self._dropped_items:
-            self._event("warning", f"items {list(self._dropped_items)} left out of the output list "
-                        f"so the link carries it: {budget.describe()}")
-        mode = f"continuous {self.continuous_hz} Hz" if self.continuous_hz else (
-            f"polling {self.rate_hz:g} Hz")
-        self._event("configured", f"{mode}, stations {list(self.stations)}, output list "
-                    f"{list(self.items)}; {budget.describe()}", items=list(self.items),
-                    format="binary", stations=list(self.stations),
-                    rate_hz=float(self.continuous_hz or DEFAULT_UPDATE_HZ),
-                    poll_hz=None if self.continuous_hz else self.rate_hz,
-                    bytes_per_s=budget.bytes_per_s)
+            self._event(
+                "warning",
+                f"items {list(self._dropped_items)} left out of the output list "
+                f"so the link carries it: {budget.describe()}",
+            )
+        mode = (
+            f"continuous {self.continuous_hz} Hz" if self.continuous_hz else (f"polling {self.rate_hz:g} Hz")
+        )
+        self._event(
+            "configured",
+            f"{mode}, stations {list(self.stations)}, output list {list(self.items)}; {budget.describe()}",
+            items=list(self.items),
+            format="binary",
+            stations=list(self.stations),
+            rate_hz=float(self.continuous_hz or DEFAULT_UPDATE_HZ),
+            poll_hz=None if self.continuous_hz else self.rate_hz,
+            bytes_per_s=budget.bytes_per_s,
+        )
         self._acquiring = True
         self._last_byte_t = time.monotonic()
         if self.continuous_hz:
@@ -384,8 +413,9 @@ class LibertyDriver:
         self._write(encode_command(""))
         answer = self._read_until(self.timeout_s, quiet_s=min(0.1, self.timeout_s))
         if not answer:
-            self._event("warning", f"no answer to a bare CR within {self.timeout_s:g} s "
-                        f"(an error reply was expected)")
+            self._event(
+                "warning", f"no answer to a bare CR within {self.timeout_s:g} s (an error reply was expected)"
+            )
         else:
             log.debug("answer to bare CR (discarded): %r", answer[:80])
 
@@ -394,25 +424,38 @@ class LibertyDriver:
         self._write(WHOAMI)
 
         def complete(data: bytes) -> bool:
-            return any(isinstance(x, Reply) and x.answers("^V")
-                       for x in LibertyDecoder(None, "binary").feed(data))
+            return any(
+                isinstance(x, Reply) and x.answers("^V") for x in LibertyDecoder(None, "binary").feed(data)
+            )
 
         data = self._read_until(self.timeout_s, complete, quiet_s=0.15)
         text = identity_text(data)
         if not text:
-            raise DeviceError(f"no answer to WhoAmI (^V) from {self.url} within "
-                              f"{self.timeout_s:g} s: is a Liberty connected and powered?")
+            raise DeviceError(
+                f"no answer to WhoAmI (^V) from {self.url} within "
+                f"{self.timeout_s:g} s: is a Liberty connected and powered?"
+            )
         if not is_liberty_identity(text):
-            raise DeviceError(f"WhoAmI (^V) answer from {self.url} is {text[:120]!r}, expected "
-                              f"text naming a Polhemus LIBERTY")
+            raise DeviceError(
+                f"WhoAmI (^V) answer from {self.url} is {text[:120]!r}, expected "
+                f"text naming a Polhemus LIBERTY"
+            )
         if not any(isinstance(x, Reply) for x in _replies(data)):
-            log.info("WhoAmI answer came as bare text, without a reply header (the page leaves "
-                     "the ASCII form unclear; accepted)")
+            log.info(
+                "WhoAmI answer came as bare text, without a reply header (the page leaves "
+                "the ASCII form unclear; accepted)"
+            )
         self.identity = text
         self._event("identity", text.splitlines()[0], identity=text)
 
-    def _set(self, command: str, station: int | str | None, *params: object,
-             essential: bool, wait_s: float | None = None) -> None:
+    def _set(
+        self,
+        command: str,
+        station: int | str | None,
+        *params: object,
+        essential: bool,
+        wait_s: float | None = None,
+    ) -> None:
         """Send a set command (the unit answers nothing); an error reply is raised or reported.
 
         wait_s: how long to listen for an error reply (default `command_gap_s`).
@@ -426,8 +469,9 @@ class LibertyDriver:
         for reply in _replies(got):
             if not reply.is_error:
                 continue
-            message = (f"the unit rejected {data!r}: {reply.text or '(no text)'} "
-                       f"({describe_error(reply.error)})")
+            message = (
+                f"the unit rejected {data!r}: {reply.text or '(no text)'} ({describe_error(reply.error)})"
+            )
             if essential:
                 raise ConfigurationError(message)
             self._event("warning", message)
@@ -437,8 +481,9 @@ class LibertyDriver:
         try:
             # listen a little longer than for other set commands: an error reply is the only
             # sign that this unit does not take `*`
-            self._set(command, "*", *params, essential=True,
-                      wait_s=max(self.command_gap_s, STAR_REPLY_WAIT_S))
+            self._set(
+                command, "*", *params, essential=True, wait_s=max(self.command_gap_s, STAR_REPLY_WAIT_S)
+            )
         except ConfigurationError as err:
             self._event("warning", f"{err}; sending {command} station by station instead")
             for st in self.stations:
@@ -466,8 +511,11 @@ class LibertyDriver:
             except DeviceError as err:
                 self._event("warning", f"cannot read the ^U0 answer: {err}")
         if stmap is None:
-            self._event("warning", "no usable answer to ^U0: cannot check that the stations are "
-                        "detected; activating them anyway")
+            self._event(
+                "warning",
+                "no usable answer to ^U0: cannot check that the stations are "
+                "detected; activating them anyway",
+            )
             for s in self.stations:
                 self._set("^U", s, 1, essential=False)
             return
@@ -476,7 +524,8 @@ class LibertyDriver:
         if missing:
             raise ConfigurationError(
                 f"stations {missing} have no sensor detected (detected: "
-                f"{sorted(stmap.detected) or 'none'}); plug them in or change the station list")
+                f"{sorted(stmap.detected) or 'none'}); plug them in or change the station list"
+            )
         for s in sorted(wanted - stmap.active):
             self._set("^U", s, 1, essential=True)
         for s in sorted(stmap.active - wanted):
@@ -518,9 +567,12 @@ class LibertyDriver:
         skipped = self._decoder.skipped_bytes - self._skipped_reported
         if skipped:
             self._skipped_reported = self._decoder.skipped_bytes
-            self._event("skipped_bytes", f"skipped {skipped} byte(s) that were no record "
-                        f"({self._decoder.skipped_bytes} in all)", count=skipped,
-                        total=self._decoder.skipped_bytes)
+            self._event(
+                "skipped_bytes",
+                f"skipped {skipped} byte(s) that were no record ({self._decoder.skipped_bytes} in all)",
+                count=skipped,
+                total=self._decoder.skipped_bytes,
+            )
         records: list[LibertyRecord] = []
         for x in items:
             if isinstance(x, LibertyRecord):
@@ -529,15 +581,18 @@ class LibertyDriver:
                 else:
                     self.foreign_records += 1
                     if self.foreign_records == 1:
-                        self._event("warning", f"record of unconfigured station {x.station} "
-                                    "ignored", station=x.station)
+                        self._event(
+                            "warning",
+                            f"record of unconfigured station {x.station} ignored",
+                            station=x.station,
+                        )
             elif isinstance(x, Banner):
                 self._acquiring = False
-                raise LinkError(f"the unit on {self.url} restarted (LIBERTY Ready!) and lost its "
-                                "configuration")
+                raise LinkError(
+                    f"the unit on {self.url} restarted (LIBERTY Ready!) and lost its configuration"
+                )
             elif isinstance(x, Reply) and x.is_error:
-                self._event("warning", f"error reply while acquiring: {x.text!r} "
-                            f"({describe_error(x.error)})")
+                self._event("warning", f"error reply while acquiring: {x.text!r} ({describe_error(x.error)})")
             elif isinstance(x, TextLine | Reply):
                 log.debug("ignored while acquiring: %r", x)
         if not records:
@@ -560,8 +615,11 @@ class LibertyDriver:
         for k, r in enumerate(records):
             self.records += 1
             station[k] = r.station
-            xyz[k] = r.position if r.position is not None else (
-                r.position_ext if r.position_ext is not None else (np.nan,) * 3)
+            xyz[k] = (
+                r.position
+                if r.position is not None
+                else (r.position_ext if r.position_ext is not None else (np.nan,) * 3)
+            )
             t_s[k] = self._device_time(r, host_t)
             if r.frame is not None:
                 frame[k] = r.frame
@@ -572,9 +630,14 @@ class LibertyDriver:
             if r.distortion is not None:
                 distortion[k] = r.distortion
                 if self._last_distortion.get(r.station, 0) != r.distortion:
-                    self._event("distortion", f"station {r.station}: distortion level "
-                                f"{r.distortion} (0 none, 1 minor, 2 significant)", float(t_s[k]),
-                                station=r.station, level=r.distortion)
+                    self._event(
+                        "distortion",
+                        f"station {r.station}: distortion level "
+                        f"{r.distortion} (0 none, 1 minor, 2 significant)",
+                        float(t_s[k]),
+                        station=r.station,
+                        level=r.distortion,
+                    )
                 self._last_distortion[r.station] = r.distortion
             if r.stylus is not None:
                 stylus[k] = r.stylus
@@ -582,15 +645,27 @@ class LibertyDriver:
                 sync[k] = r.sync
             if quat is not None and r.quaternion is not None:
                 quat[k] = r.quaternion
-        return SampleBatch.from_arrays(t_s, station, xyz, frame=frame, flags=flags,
-                                       distortion=distortion, stylus=stylus, sync=sync,
-                                       host_t_s=np.full(n, host_t), quat_wxyz=quat)
+        return SampleBatch.from_arrays(
+            t_s,
+            station,
+            xyz,
+            frame=frame,
+            flags=flags,
+            distortion=distortion,
+            stylus=stylus,
+            sync=sync,
+            host_t_s=np.full(n, host_t),
+            quat_wxyz=quat,
+        )
 
     def _device_time(self, r: LibertyRecord, host_t: float) -> float:
         """Seconds since the first record: timestamp item, else frame / rate, else host clock."""
         if r.timestamp_ms is not None:
-            if self._ts_last is not None and r.timestamp_ms < self._ts_last and (
-                    self._ts_last - r.timestamp_ms) > _U32 // 2:
+            if (
+                self._ts_last is not None
+                and r.timestamp_ms < self._ts_last
+                and (self._ts_last - r.timestamp_ms) > _U32 // 2
+            ):
                 self._ts_wrap += _U32
             self._ts_last = r.timestamp_ms
             t = r.timestamp_ms + self._ts_wrap
@@ -617,8 +692,7 @@ class LibertyDriver:
             return
         diff = (frame - last) % _U32
         if diff == 0 or diff > _U32 // 2:
-            self._event("warning", f"station {st}: frame count went from {last} to {frame}", t_s,
-                        station=st)
+            self._event("warning", f"station {st}: frame count went from {last} to {frame}", t_s, station=st)
             return
         if self._frame_step is None:
             # whether the count advances by 1 or by 2 per record at 120 Hz is unclear: learn it
@@ -628,9 +702,14 @@ class LibertyDriver:
         missed = diff // self._frame_step - 1
         if missed > 0:
             self.missed_frames += missed
-            self._event("frame_gap", f"station {st}: {missed} frame(s) missed ({last} -> {frame}; "
-                        f"{self.missed_frames} in all)", t_s, station=st, missed=missed,
-                        total=self.missed_frames)
+            self._event(
+                "frame_gap",
+                f"station {st}: {missed} frame(s) missed ({last} -> {frame}; {self.missed_frames} in all)",
+                t_s,
+                station=st,
+                missed=missed,
+                total=self.missed_frames,
+            )
 
     def _check_flag(self, st: int, error: int, t_s: float) -> None:
         if error:
@@ -638,13 +717,23 @@ class LibertyDriver:
         previous = self._last_flag.get(st, 0)
         if error != previous:
             if error:
-                self._event("error_flag", f"station {st}: {describe_error(error)}", t_s,
-                            station=st, flag=chr(error) if error >= 0x20 else error,
-                            count=self.flag_counts[error])
+                self._event(
+                    "error_flag",
+                    f"station {st}: {describe_error(error)}",
+                    t_s,
+                    station=st,
+                    flag=chr(error) if error >= 0x20 else error,
+                    count=self.flag_counts[error],
+                )
             else:
-                self._event("error_flag", f"station {st}: flag {describe_error(previous)} "
-                            "cleared", t_s, station=st, flag=None,
-                            count=self.flag_counts[previous])
+                self._event(
+                    "error_flag",
+                    f"station {st}: flag {describe_error(previous)} cleared",
+                    t_s,
+                    station=st,
+                    flag=None,
+                    count=self.flag_counts[previous],
+                )
         self._last_flag[st] = error
 
     # ------------------------------------------------------------------ closing
@@ -673,8 +762,9 @@ class LibertyDriver:
         self.open()
         return self
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
         self.close()
 
 
@@ -692,8 +782,7 @@ def identity_text(data: bytes) -> str:
     dec = LibertyDecoder(None, "binary")
     for x in dec.feed(data) + dec.flush():
         if isinstance(x, Reply) and x.answers("^V"):
-            return x.body.decode("latin-1").replace("\r\n", "\n").replace("\r", "\n").strip(
-                "\x00\n ")
+            return x.body.decode("latin-1").replace("\r\n", "\n").replace("\r", "\n").strip("\x00\n ")
     lines: list[str] = []
     adec = LibertyDecoder(None, "ascii")
     for x in adec.feed(data) + adec.flush():

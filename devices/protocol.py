@@ -23,25 +23,31 @@ SYNC = b"LY"
 BANNER = b"LIBERTY Ready!"
 
 #: Control commands are sent as the literal control byte.
-CONTROL_CODES: dict[str, int] = {"^U": 0x15, "^V": 0x16, "^Y": 0x19, "^E": 0x05, "^O": 0x0F,
-                                 "^B": 0x02}
+CONTROL_CODES: dict[str, int] = {"^U": 0x15, "^V": 0x16, "^Y": 0x19, "^E": 0x05, "^O": 0x0F, "^B": 0x02}
 
 #: Command bytes of data records: continuous and polled (upper case per the page; lower accepted).
 DATA_COMMANDS = frozenset(b"CPcp")
 
 #: Runtime error flags of data records (section 5), by error byte.
 RUNTIME_FLAGS: dict[int, str] = {
-    **{ord(c): f"source failure on {axes}" for c, axes in zip(
-        "abcdefg", ("X", "Y", "XY", "Z", "XZ", "YZ", "XYZ"), strict=True)},
-    **{ord(c): f"source failure on {axes} and uncleared self-test errors" for c, axes in zip(
-        "ABCDEFG", ("X", "Y", "XY", "Z", "XZ", "YZ", "XYZ"), strict=True)},
+    **{
+        ord(c): f"source failure on {axes}"
+        for c, axes in zip("abcdefg", ("X", "Y", "XY", "Z", "XZ", "YZ", "XYZ"), strict=True)
+    },
+    **{
+        ord(c): f"source failure on {axes} and uncleared self-test errors"
+        for c, axes in zip("ABCDEFG", ("X", "Y", "XY", "Z", "XZ", "YZ", "XYZ"), strict=True)
+    },
     ord("I"): "uncleared self-test errors",
     ord("u"): "position outside the compensation map",
 }
 
 COMMAND_ERRORS: dict[int, str] = {
-    1: "invalid command", 2: "invalid station", 3: "invalid parameter",
-    4: "too few parameters", 5: "too many parameters",
+    1: "invalid command",
+    2: "invalid station",
+    3: "invalid parameter",
+    4: "too few parameters",
+    5: "too many parameters",
 }
 
 
@@ -64,6 +70,7 @@ def is_command_error(code: int) -> bool:
 
 
 # --------------------------------------------------------------------------- commands
+
 
 def _param_text(value: object) -> str:
     if isinstance(value, bool):
@@ -89,8 +96,7 @@ def encode_command(command: str, station: int | str | None = None, *params: obje
     elif command == "" or (command.isascii() and command.isalpha()):
         head = command.encode("ascii")
     else:
-        raise ProtocolError(
-            f"command {command!r} is not letters or one of {sorted(CONTROL_CODES)}")
+        raise ProtocolError(f"command {command!r} is not letters or one of {sorted(CONTROL_CODES)}")
     if station is not None:
         if station != "*" and not (isinstance(station, int) and 0 <= station <= 16):
             raise ProtocolError(f"station {station!r} is not 0-16 or '*'")
@@ -107,6 +113,7 @@ WHOAMI = encode_command("^V")
 
 
 # --------------------------------------------------------------------------- output items
+
 
 @dataclass(frozen=True)
 class OutputItem:
@@ -141,21 +148,24 @@ class OutputItem:
 
 # ASCII widths: %8.3f/%8.5f plus a blank per the page [M]; extended precision and integer padding
 # are unclear there [L], so we pick widths and the decoder parses by splitting on whitespace.
-OUTPUT_ITEMS: dict[int, OutputItem] = {it.id: it for it in (
-    OutputItem(0, "space", None, "1s", " ", 0),
-    OutputItem(1, "crlf", None, "2s", "\r\n", 0),
-    OutputItem(2, "position", "position", "3f", "%8.3f ", 3),
-    OutputItem(3, "position_ext", "position_ext", "3f", "%12.6f ", 3),
-    OutputItem(4, "euler", "euler", "3f", "%8.3f ", 3),
-    OutputItem(5, "euler_ext", "euler_ext", "3f", "%12.6f ", 3),
-    OutputItem(6, "direction_cosines", "direction_cosines", "9f", "%8.5f ", 9),
-    OutputItem(7, "quaternion", "quaternion", "4f", "%8.5f ", 4),
-    OutputItem(8, "timestamp_ms", "timestamp_ms", "I", "%10d ", 1),
-    OutputItem(9, "frame", "frame", "I", "%10d ", 1),
-    OutputItem(10, "stylus", "stylus", "i", "%3d ", 1),
-    OutputItem(11, "distortion", "distortion", "i", "%3d ", 1),
-    OutputItem(12, "sync", "sync", "i", "%3d ", 1),
-)}
+OUTPUT_ITEMS: dict[int, OutputItem] = {
+    it.id: it
+    for it in (
+        OutputItem(0, "space", None, "1s", " ", 0),
+        OutputItem(1, "crlf", None, "2s", "\r\n", 0),
+        OutputItem(2, "position", "position", "3f", "%8.3f ", 3),
+        OutputItem(3, "position_ext", "position_ext", "3f", "%12.6f ", 3),
+        OutputItem(4, "euler", "euler", "3f", "%8.3f ", 3),
+        OutputItem(5, "euler_ext", "euler_ext", "3f", "%12.6f ", 3),
+        OutputItem(6, "direction_cosines", "direction_cosines", "9f", "%8.5f ", 9),
+        OutputItem(7, "quaternion", "quaternion", "4f", "%8.5f ", 4),
+        OutputItem(8, "timestamp_ms", "timestamp_ms", "I", "%10d ", 1),
+        OutputItem(9, "frame", "frame", "I", "%10d ", 1),
+        OutputItem(10, "stylus", "stylus", "i", "%3d ", 1),
+        OutputItem(11, "distortion", "distortion", "i", "%3d ", 1),
+        OutputItem(12, "sync", "sync", "i", "%3d ", 1),
+    )
+}
 
 
 def check_items(items: Iterable[int]) -> tuple[int, ...]:
@@ -273,7 +283,8 @@ def _values(record: LibertyRecord, item: OutputItem) -> tuple[float | int, ...]:
     value = getattr(record, item.field)
     if value is None:
         raise ProtocolError(
-            f"record of station {record.station} has no {item.field} but item {item.id} is listed")
+            f"record of station {record.station} has no {item.field} but item {item.id} is listed"
+        )
     vals = tuple(value) if isinstance(value, tuple | list) else (value,)
     if len(vals) != item.count:
         raise ProtocolError(f"{item.field} has {len(vals)} values, expected {item.count}")
@@ -296,8 +307,9 @@ def encode_record(record: LibertyRecord, items: Sequence[int], fmt: str = "binar
                 if it.struct_code == "I":
                     vals = tuple(int(v) & 0xFFFFFFFF for v in vals)
                 body += struct.pack("<" + it.struct_code, *vals)
-        return struct.pack("<2sBBBBh", SYNC, record.station, record.command, record.error, 0,
-                           len(body)) + bytes(body)
+        return struct.pack(
+            "<2sBBBBh", SYNC, record.station, record.command, record.error, 0, len(body)
+        ) + bytes(body)
     err = " " if record.error == 0 else chr(record.error)
     text = [f"{record.station:02d}{err} "]
     for i in items:
@@ -309,8 +321,7 @@ def encode_record(record: LibertyRecord, items: Sequence[int], fmt: str = "binar
     return "".join(text).encode("latin-1")
 
 
-def encode_reply(station: int, command: int, error: int, body: bytes | str,
-                 fmt: str = "binary") -> bytes:
+def encode_reply(station: int, command: int, error: int, body: bytes | str, fmt: str = "binary") -> bytes:
     """A query answer or error reply: binary 8-byte header + body, or ASCII `SSc<err> ` + text."""
     data = body.encode("latin-1") if isinstance(body, str) else bytes(body)
     if _check_fmt(fmt) == "binary":
@@ -326,6 +337,7 @@ def encode_reply(station: int, command: int, error: int, body: bytes | str,
 
 # --------------------------------------------------------------------------- query answers
 
+
 @dataclass(frozen=True)
 class StationMap:
     """Answer of `^U0`: stations with a sensor plugged in (detected) and those active."""
@@ -336,13 +348,14 @@ class StationMap:
     @classmethod
     def from_int(cls, value: int) -> StationMap:
         """Bits 31-16 detected, bits 15-0 active; bit 0 (and bit 16) is station 1."""
-        return cls(frozenset(s for s in range(1, 17) if value >> (15 + s) & 1),
-                   frozenset(s for s in range(1, 17) if value >> (s - 1) & 1))
+        return cls(
+            frozenset(s for s in range(1, 17) if value >> (15 + s) & 1),
+            frozenset(s for s in range(1, 17) if value >> (s - 1) & 1),
+        )
 
     def to_int(self) -> int:
         """The int32 bit field (as unsigned)."""
-        return (sum(1 << (15 + s) for s in self.detected)
-                | sum(1 << (s - 1) for s in self.active))
+        return sum(1 << (15 + s) for s in self.detected) | sum(1 << (s - 1) for s in self.active)
 
 
 def parse_station_map(reply: Reply) -> StationMap:
@@ -383,8 +396,9 @@ _ASCII_FLAGS = b" " + bytes(sorted(RUNTIME_FLAGS))
 _ASCII_RECORD_HEAD = re.compile(rb"(\d\d)([" + re.escape(_ASCII_FLAGS) + rb"])[ \t]")
 _ASCII_REPLY_HEAD = re.compile(rb"(\d\d)([A-Za-z])([\x20-\x7e]) ")
 _LINE_END = re.compile(rb"[\r\n]")
-_REPLY_COMMANDS = frozenset(range(0x01, 0x20)) | frozenset(b"ABCDEFGHIJKLMNOPQRSTUVWXYZ"
-                                                           b"abcdefghijklmnopqrstuvwxyz")
+_REPLY_COMMANDS = frozenset(range(0x01, 0x20)) | frozenset(
+    b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz"
+)
 
 
 class LibertyDecoder:
@@ -396,8 +410,14 @@ class LibertyDecoder:
     Damage is skipped one byte at a time; `skipped_bytes` counts bytes that ended up in no item.
     """
 
-    def __init__(self, items: Sequence[int] | None = None, fmt: str = "binary", *,
-                 max_reply_body: int | None = None, max_line: int = 4096) -> None:
+    def __init__(
+        self,
+        items: Sequence[int] | None = None,
+        fmt: str = "binary",
+        *,
+        max_reply_body: int | None = None,
+        max_line: int = 4096,
+    ) -> None:
         self.fmt = _check_fmt(fmt)
         self._buf = bytearray()
         self.skipped_bytes = 0
@@ -426,8 +446,11 @@ class LibertyDecoder:
         # many records while we wait for its body.
         self.max_reply_body = self._max_reply_arg or (2048 if self.items is None else 512)
         if self.items is not None and self.fmt == "ascii" and self.items[-1] != 1:
-            log.warning("ASCII output list %s does not end with item 1 (CR LF): records are only "
-                        "decoded when a line ends", self.items)
+            log.warning(
+                "ASCII output list %s does not end with item 1 (CR LF): records are only "
+                "decoded when a line ends",
+                self.items,
+            )
 
     def set_format(self, fmt: str) -> None:
         """Switch between binary and ASCII (after `F0`/`F1`); buffered bytes are kept."""
@@ -459,8 +482,8 @@ class LibertyDecoder:
         kind 0 = data record of the configured size, 1 = reply / data frame of unknown list.
         """
         avail = len(buf) - p
-        head = bytes(buf[p:p + HEADER_SIZE])
-        if head[:2] != SYNC[:len(head[:2])]:
+        head = bytes(buf[p : p + HEADER_SIZE])
+        if head[:2] != SYNC[: len(head[:2])]:
             return _BAD
         if avail >= 3 and head[2] > 16:
             return _BAD
@@ -475,14 +498,18 @@ class LibertyDecoder:
             if self._body is not None:
                 return (0, size) if size == self._body else _BAD
             return (1, size) if size <= self.max_reply_body else _BAD
-        if (1 <= st <= 16 and self._body is not None and size == self._body
-                and cmd not in _REPLY_COMMANDS and not is_command_error(err)):
+        if (
+            1 <= st <= 16
+            and self._body is not None
+            and size == self._body
+            and cmd not in _REPLY_COMMANDS
+            and not is_command_error(err)
+        ):
             # the command byte of data records is [M] on the page: a record of the configured
             # size with a byte that cannot start a reply is taken as data
             if not inner and cmd not in self._odd_commands:
                 self._odd_commands.add(cmd)
-                log.warning("data record with command byte 0x%02x (expected 'C' or 'P') accepted",
-                            cmd)
+                log.warning("data record with command byte 0x%02x (expected 'C' or 'P') accepted", cmd)
             return (0, size)
         if cmd not in _REPLY_COMMANDS or size > self.max_reply_body:
             return _BAD
@@ -517,8 +544,8 @@ class LibertyDecoder:
         if inner == _NEED_MORE:
             return _NEED_MORE
         _, st, cmd, err, _, _ = _HEADER.unpack_from(buf, p)
-        body = bytes(buf[p + HEADER_SIZE:end])
-        if kind == 0 and any(body[o:o + len(b)] != b for o, b in self._fixed):
+        body = bytes(buf[p + HEADER_SIZE : end])
+        if kind == 0 and any(body[o : o + len(b)] != b for o, b in self._fixed):
             return _BAD
         if kind == 1:
             if is_command_error(err) and not _is_text(body):
@@ -550,7 +577,7 @@ class LibertyDecoder:
                 break
             self.skipped_bytes += q - p
             p = q
-            tail = bytes(buf[p:p + len(BANNER)])
+            tail = bytes(buf[p : p + len(BANNER)])
             if tail == BANNER:
                 out.append(Banner())
                 p += len(BANNER)
@@ -589,7 +616,7 @@ class LibertyDecoder:
                     out.extend(self._ascii_line(bytes(buf[p:])))
                     p = len(buf)
                 break
-            line = bytes(buf[p:m.start()])
+            line = bytes(buf[p : m.start()])
             p = m.end()
             if line.strip():
                 out.extend(self._ascii_line(line))
@@ -604,7 +631,7 @@ class LibertyDecoder:
         st = int(m.group(1))
         if not 1 <= st <= 16:
             return None
-        tokens = line[m.end():].split()
+        tokens = line[m.end() :].split()
         expected = sum(it.count for it in self._layout)
         if len(tokens) != expected:
             return None
@@ -613,7 +640,7 @@ class LibertyDecoder:
         for it in self._layout:
             if it.field is None:
                 continue
-            toks = tokens[k:k + it.count]
+            toks = tokens[k : k + it.count]
             k += it.count
             pattern = _INT if it.is_int else _NUMBER
             if not all(pattern.fullmatch(t) for t in toks):
@@ -632,7 +659,7 @@ class LibertyDecoder:
             return [Banner()]
         if self._layout is not None:
             for k in range(len(line)):
-                if not line[k:k + 1].isdigit():
+                if not line[k : k + 1].isdigit():
                     continue
                 rec = self._ascii_record(line[k:])
                 if rec is not None:
@@ -643,7 +670,7 @@ class LibertyDecoder:
         if m is not None:
             err = 0 if m.group(3) == b" " else m.group(3)[0]
             self.replies += 1
-            return [Reply(int(m.group(1)), m.group(2)[0], err, line[m.end():], "ascii")]
+            return [Reply(int(m.group(1)), m.group(2)[0], err, line[m.end() :], "ascii")]
         return [TextLine(line.decode("latin-1").strip())]
 
 

@@ -75,6 +75,7 @@ def new_session_dir(root: str | Path = "recordings", now: _dt.datetime | None = 
 
 # --------------------------------------------------------------------------------------------- TOML
 
+
 def _toml_str(s: str) -> str:
     out = ['"']
     for ch in s:
@@ -135,6 +136,7 @@ def _toml_key(k: str) -> str:
 
 
 # ----------------------------------------------------------------------------------------- recorder
+
 
 def _columns_for(batch: SampleBatch | None, decoder_info: Mapping[str, Any] | None) -> list[str]:
     cols = [*BASE_COLUMNS, *INT_COLUMNS]
@@ -250,8 +252,11 @@ class SessionRecorder:
                 or (EULER_COLUMNS[0] in cols) != (batch.euler_deg is not None)
             ):
                 self._mismatch_logged = True
-                log.warning("orientation columns of a batch differ from the samples.csv header %s; "
-                            "missing values are written as nan, extra ones are not recorded", cols)
+                log.warning(
+                    "orientation columns of a batch differ from the samples.csv header %s; "
+                    "missing values are written as nan, extra ones are not recorded",
+                    cols,
+                )
             self._write(self._samples, format_rows(batch, cols))
             self.rows += len(batch)
             self.batches += 1
@@ -278,9 +283,15 @@ class SessionRecorder:
             if self.closed:
                 return  # events may trail the end of a session (e.g. "end"): not an error
             # raw_offset: where in raw.bin the event happened (redecode_raw cuts raw.bin there)
-            rec = {"kind": event.kind, "message": event.message, "t_s": event.t_s,
-                   "data": event.data, "host_t_s": time.monotonic(), "raw_offset": self.raw_bytes,
-                   "rows": self.rows}
+            rec = {
+                "kind": event.kind,
+                "message": event.message,
+                "t_s": event.t_s,
+                "data": event.data,
+                "host_t_s": time.monotonic(),
+                "raw_offset": self.raw_bytes,
+                "rows": self.rows,
+            }
             line = json.dumps(rec, default=str, allow_nan=True) + "\n"
             self._write(self._events, line)
             self.events += 1
@@ -289,8 +300,11 @@ class SessionRecorder:
             if event.kind == "identity" and not self.identity and event.message:
                 self.identity, changed = str(event.message), True
             if event.kind == "configured" and "items" in event.data and not self.decoder_info:
-                self.decoder_info = {k: v for k, v in event.data.items()
-                                     if isinstance(v, str | int | float | bool | list | tuple)}
+                self.decoder_info = {
+                    k: v
+                    for k, v in event.data.items()
+                    if isinstance(v, str | int | float | bool | list | tuple)
+                }
                 changed = True
             if changed:
                 self._write_session(final=False)
@@ -320,8 +334,9 @@ class SessionRecorder:
     def __enter__(self) -> SessionRecorder:
         return self
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
         self.close()
 
     # --- internals
@@ -393,6 +408,7 @@ def read_session(directory: str | Path) -> dict[str, Any]:
 
 # ------------------------------------------------------------------------------------------ loading
 
+
 @dataclass(frozen=True)
 class LoadedSamples:
     """What `load_samples` read.
@@ -463,8 +479,8 @@ class _Careful:
         where = f"line {lineno} of {self.name}"
         if len(fields) != len(self.names):
             raise RecordingError(
-                f"{where}: {len(fields)} fields ({_quote(line)}), expected {len(self.names)} "
-                f"as in the header")
+                f"{where}: {len(fields)} fields ({_quote(line)}), expected {len(self.names)} as in the header"
+            )
         for col, i in self.wanted.items():
             v = fields[i]
             if not _is_number(v):
@@ -480,8 +496,7 @@ class _Careful:
                 raise RecordingError(f"{where}: flags is {v.strip()!r}, expected an error byte 0-255")
 
 
-def _line_numbers_of_rows(data: np.ndarray, body_start: int, first_line: int,
-                          rows: np.ndarray) -> np.ndarray:
+def _line_numbers_of_rows(data: np.ndarray, body_start: int, first_line: int, rows: np.ndarray) -> np.ndarray:
     """File line numbers (1-based) of data rows `rows` (0-based, empty lines not counted)."""
     body = data[body_start:]
     nl = np.flatnonzero(body == 10)
@@ -516,8 +531,9 @@ def load_samples(path: str | Path, progress: Callable[[float], None] | None = No
 
     # --- header
     if not data.size or (not bytes(data[:4096]).strip() and not bytes(data).strip()):
-        raise RecordingError(f"{name} is empty, expected a header starting "
-                             f"{','.join(BASE_COLUMNS)} and one row per sample")
+        raise RecordingError(
+            f"{name} is empty, expected a header starting {','.join(BASE_COLUMNS)} and one row per sample"
+        )
     nl = np.flatnonzero(data[: 1 << 16] == 10)
     header_end = int(nl[0]) if nl.size else (len(data) if len(data) < (1 << 16) else -1)
     if header_end < 0:
@@ -527,8 +543,10 @@ def load_samples(path: str | Path, progress: Callable[[float], None] | None = No
     if tuple(names[:5]) != BASE_COLUMNS:
         missing = [c for c in BASE_COLUMNS if c not in names]
         why = f"missing {', '.join(missing)}" if missing else "columns in another order"
-        raise RecordingError(f"line 1 of {name}: header is {_quote(header)}, expected it to start "
-                             f"with {','.join(BASE_COLUMNS)} ({why})")
+        raise RecordingError(
+            f"line 1 of {name}: header is {_quote(header)}, expected it to start "
+            f"with {','.join(BASE_COLUMNS)} ({why})"
+        )
     body_start = min(header_end + 1, len(data))
     known = (*BASE_COLUMNS, *INT_COLUMNS, *QUAT_COLUMNS, *EULER_COLUMNS)
     wanted: dict[str, int] = {}
@@ -568,8 +586,10 @@ def load_samples(path: str | Path, progress: Callable[[float], None] | None = No
                     keep = False
             if not keep:
                 body_end = cut
-                warnings.append(f"line {lineno} of {name}: partial last line {_quote(tail)} "
-                                f"(no line end: the recording was cut off mid-write), ignored")
+                warnings.append(
+                    f"line {lineno} of {name}: partial last line {_quote(tail)} "
+                    f"(no line end: the recording was cut off mid-write), ignored"
+                )
 
     # --- fast parse, in pieces
     bounds = [body_start]
@@ -578,7 +598,7 @@ def load_samples(path: str | Path, progress: Callable[[float], None] | None = No
         if nxt >= body_end:
             bounds.append(body_end)
             break
-        window = data[nxt: min(nxt + (1 << 20), body_end)]
+        window = data[nxt : min(nxt + (1 << 20), body_end)]
         hit = np.flatnonzero(window == 10)
         bounds.append(nxt + int(hit[0]) + 1 if hit.size else body_end)
     parser = _FastParser(arrow_names, wanted)
@@ -593,8 +613,7 @@ def load_samples(path: str | Path, progress: Callable[[float], None] | None = No
         bad_station = acc.add(table, bytes_done=b - body_start)
         del table  # arrow's pool reuses this piece's memory for the next one
         if bad_station is not None:  # a station written as a float that is not an integer
-            lineno = int(_line_numbers_of_rows(data[:body_end], body_start, 2,
-                                               np.array([bad_station]))[0])
+            lineno = int(_line_numbers_of_rows(data[:body_end], body_start, 2, np.array([bad_station]))[0])
             careful.check_line(_line_text(data, body_start, lineno), lineno)
             raise RecordingError(f"line {lineno} of {name}: sensor is not valid, expected an integer")
         if progress is not None and len(bounds) > 2:
@@ -610,14 +629,23 @@ def load_samples(path: str | Path, progress: Callable[[float], None] | None = No
         skipped = int(rows - np.count_nonzero(finite))
         first = int(np.flatnonzero(~finite)[0])
         lineno = int(_line_numbers_of_rows(data[:body_end], body_start, 2, np.array([first]))[0])
-        warnings.append(f"{name}: {skipped} row(s) with a NaN or infinite time or coordinate "
-                        f"skipped (first at line {lineno})")
+        warnings.append(
+            f"{name}: {skipped} row(s) with a NaN or infinite time or coordinate "
+            f"skipped (first at line {lineno})"
+        )
     # the file holds no host time: host_t_s shares the t_s array rather than copying it
     batch = SampleBatch.from_arrays(
-        t_s, out["sensor"], xyz,
-        frame=out.get("frame"), flags=out.get("flags"), distortion=out.get("distortion"),
-        stylus=out.get("stylus"), sync=out.get("sync"), host_t_s=t_s,
-        quat_wxyz=out.get("quat"), euler_deg=out.get("euler"),
+        t_s,
+        out["sensor"],
+        xyz,
+        frame=out.get("frame"),
+        flags=out.get("flags"),
+        distortion=out.get("distortion"),
+        stylus=out.get("stylus"),
+        sync=out.get("sync"),
+        host_t_s=t_s,
+        quat_wxyz=out.get("quat"),
+        euler_deg=out.get("euler"),
     )
     if finite is not None:
         batch = batch.select(finite)
@@ -627,8 +655,7 @@ def load_samples(path: str | Path, progress: Callable[[float], None] | None = No
         log.warning("%s", w)
     if progress is not None:
         progress(1.0)
-    return LoadedSamples(batch=batch, rows=rows, skipped_nonfinite=skipped, warnings=warnings,
-                         path=csv_path)
+    return LoadedSamples(batch=batch, rows=rows, skipped_nonfinite=skipped, warnings=warnings, path=csv_path)
 
 
 class _FastParser:
@@ -648,15 +675,20 @@ class _FastParser:
             else:
                 types[c] = pa.uint8() if c == "flags" else pa.int64()
         self.types = types
-        self.read_opts = pacsv.ReadOptions(column_names=arrow_names, use_threads=True,
-                                           block_size=_BLOCK_BYTES)
+        self.read_opts = pacsv.ReadOptions(
+            column_names=arrow_names, use_threads=True, block_size=_BLOCK_BYTES
+        )
         self.parse_opts = pacsv.ParseOptions(newlines_in_values=False, ignore_empty_lines=True)
         self.include = [arrow_names[i] for i in wanted.values()]
 
     def _convert(self, types: Mapping[str, pa.DataType]) -> pacsv.ConvertOptions:
         return pacsv.ConvertOptions(
-            column_types=dict(types), include_columns=self.include, null_values=[],
-            strings_can_be_null=False, quoted_strings_can_be_null=False)
+            column_types=dict(types),
+            include_columns=self.include,
+            null_values=[],
+            strings_can_be_null=False,
+            quoted_strings_can_be_null=False,
+        )
 
     def read(self, piece: pa.Buffer) -> pa.Table:
         try:
@@ -665,8 +697,12 @@ class _FastParser:
             return self._read(piece, {**self.types, "sensor": pa.float64()})
 
     def _read(self, piece: pa.Buffer, types: Mapping[str, pa.DataType]) -> pa.Table:
-        return pacsv.read_csv(pa.BufferReader(piece), read_options=self.read_opts,
-                              parse_options=self.parse_opts, convert_options=self._convert(types))
+        return pacsv.read_csv(
+            pa.BufferReader(piece),
+            read_options=self.read_opts,
+            parse_options=self.parse_opts,
+            convert_options=self._convert(types),
+        )
 
 
 class _Accumulator:
@@ -683,8 +719,10 @@ class _Accumulator:
         self.cap = 0
         self.arrays: dict[str, np.ndarray] = {}
         # target array and column index per CSV column
-        self.layout: dict[str, tuple[str, int | None]] = {"time_s": ("time_s", None),
-                                                          "sensor": ("sensor", None)}
+        self.layout: dict[str, tuple[str, int | None]] = {
+            "time_s": ("time_s", None),
+            "sensor": ("sensor", None),
+        }
         for j, c in enumerate(("x_cm", "y_cm", "z_cm")):
             self.layout[c] = ("xyz", j)
         for c in INT_COLUMNS:
@@ -729,7 +767,7 @@ class _Accumulator:
                     if wrong.any() and bad is None:
                         bad = at + int(np.flatnonzero(wrong)[0])
                         values = np.where(wrong, 0.0, values)
-                target[at: at + k] = values
+                target[at : at + k] = values
                 at += k
         self.n += m
         return bad
@@ -759,8 +797,7 @@ def write_bench_csv(path: str | Path, rows: int, quaternions: bool = False) -> f
     q = None
     if quaternions:
         q = rng.normal(size=(n, 4)).astype(np.float32).astype(np.float64)
-    batch = SampleBatch.from_arrays(t, st, xyz, frame=np.arange(n) // 3, flags=np.zeros(n),
-                                    quat_wxyz=q)
+    batch = SampleBatch.from_arrays(t, st, xyz, frame=np.arange(n) // 3, flags=np.zeros(n), quat_wxyz=q)
     cols = _columns_for(batch, None)
     t0 = time.perf_counter()
     with open(path, "w", encoding="ascii") as f:
@@ -771,8 +808,9 @@ def write_bench_csv(path: str | Path, rows: int, quaternions: bool = False) -> f
     return time.perf_counter() - t0
 
 
-def bench_load(rows: int = 2_600_000, directory: str | Path | None = None,
-               quaternions: bool = False, repeat: int = 1) -> dict[str, float]:
+def bench_load(
+    rows: int = 2_600_000, directory: str | Path | None = None, quaternions: bool = False, repeat: int = 1
+) -> dict[str, float]:
     """Write a samples CSV of `rows` rows as the recorder does, time `load_samples` on it.
 
     Returns {"rows", "bytes", "write_s", "load_s" (best of `repeat` loads), "first_load_s" (the
@@ -794,5 +832,11 @@ def bench_load(rows: int = 2_600_000, directory: str | Path | None = None,
                 raise RecordingError(f"bench: loaded {loaded.rows} rows, expected {n}")
             del loaded
     load_s = min(times)
-    return {"rows": float(n), "bytes": float(size), "write_s": write_s, "load_s": load_s,
-            "first_load_s": times[0], "rows_per_s": n / load_s}
+    return {
+        "rows": float(n),
+        "bytes": float(size),
+        "write_s": write_s,
+        "load_s": load_s,
+        "first_load_s": times[0],
+        "rows_per_s": n / load_s,
+    }

@@ -69,8 +69,13 @@ class ReplaySource:
         self.exhausted = False
         self._closed.clear()
         pace = "as fast as possible" if math.isinf(self.speed) else f"at {self.speed:g}x"
-        self._events.append(DeviceEvent("connected", f"replaying {self.loaded.path} {pace}",
-                                        data={"rows": len(self._batch), "speed": self.speed}))
+        self._events.append(
+            DeviceEvent(
+                "connected",
+                f"replaying {self.loaded.path} {pace}",
+                data={"rows": len(self._batch), "speed": self.speed},
+            )
+        )
         self._events.append(DeviceEvent("identity", self.identity))
         for w in self.loaded.warnings:
             self._events.append(DeviceEvent("warning", w))
@@ -140,16 +145,25 @@ class ReplaySource:
         self.open()
         return self
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
         self.close()
 
 
 def _with_host_time(batch: SampleBatch, host_t_s: float) -> SampleBatch:
     return SampleBatch(
-        t_s=batch.t_s, station=batch.station, xyz_cm=batch.xyz_cm, frame=batch.frame,
-        flags=batch.flags, distortion=batch.distortion, stylus=batch.stylus, sync=batch.sync,
-        host_t_s=np.full(len(batch), host_t_s), quat_wxyz=batch.quat_wxyz, euler_deg=batch.euler_deg,
+        t_s=batch.t_s,
+        station=batch.station,
+        xyz_cm=batch.xyz_cm,
+        frame=batch.frame,
+        flags=batch.flags,
+        distortion=batch.distortion,
+        stylus=batch.stylus,
+        sync=batch.sync,
+        host_t_s=np.full(len(batch), host_t_s),
+        quat_wxyz=batch.quat_wxyz,
+        euler_deg=batch.euler_deg,
     )
 
 
@@ -192,13 +206,20 @@ def records_to_batch(records: list[Any], *, rate_hz: float | None = None) -> Sam
         t_s = np.full(n, np.nan)
     quat = None
     if any(r.quaternion is not None for r in records):
-        quat = np.array([r.quaternion if r.quaternion is not None else (np.nan,) * 4
-                         for r in records], dtype=np.float64)
+        quat = np.array(
+            [r.quaternion if r.quaternion is not None else (np.nan,) * 4 for r in records], dtype=np.float64
+        )
     return SampleBatch.from_arrays(
-        t_s, np.array([r.station for r in records], dtype=np.int64), xyz,
-        frame=frame, flags=np.array([r.error & 0xFF for r in records], dtype=np.uint8),
-        distortion=opt("distortion"), stylus=opt("stylus"), sync=opt("sync"),
-        host_t_s=np.full(n, np.nan), quat_wxyz=quat,
+        t_s,
+        np.array([r.station for r in records], dtype=np.int64),
+        xyz,
+        frame=frame,
+        flags=np.array([r.error & 0xFF for r in records], dtype=np.uint8),
+        distortion=opt("distortion"),
+        stylus=opt("stylus"),
+        sync=opt("sync"),
+        host_t_s=np.full(n, np.nan),
+        quat_wxyz=quat,
     )
 
 
@@ -253,8 +274,10 @@ def redecode_raw(session_dir: str | Path) -> SampleBatch:
     items = dec.get("items")
     fmt = str(dec.get("format", "binary"))
     if not items:
-        raise RecordingError(f"{d / SESSION_NAME} has no [session.decoder] items, expected the "
-                             f"output list raw.bin was recorded with")
+        raise RecordingError(
+            f"{d / SESSION_NAME} has no [session.decoder] items, expected the "
+            f"output list raw.bin was recorded with"
+        )
     stations = {int(s) for s in dec.get("stations", ())}
     rate = dec.get("rate_hz") or data.get("config", {}).get("continuous_hz") or DEFAULT_UPDATE_HZ
     try:
@@ -276,9 +299,17 @@ def redecode_raw(session_dir: str | Path) -> SampleBatch:
         batch = records_to_batch(records, rate_hz=float(rate))
         if offset_s:
             batch = SampleBatch(
-                t_s=batch.t_s + offset_s, station=batch.station, xyz_cm=batch.xyz_cm,
-                frame=batch.frame, flags=batch.flags, distortion=batch.distortion,
-                stylus=batch.stylus, sync=batch.sync, host_t_s=batch.host_t_s,
-                quat_wxyz=batch.quat_wxyz, euler_deg=batch.euler_deg)
+                t_s=batch.t_s + offset_s,
+                station=batch.station,
+                xyz_cm=batch.xyz_cm,
+                frame=batch.frame,
+                flags=batch.flags,
+                distortion=batch.distortion,
+                stylus=batch.stylus,
+                sync=batch.sync,
+                host_t_s=batch.host_t_s,
+                quat_wxyz=batch.quat_wxyz,
+                euler_deg=batch.euler_deg,
+            )
         batches.append(batch)
     return SampleBatch.concat(batches)

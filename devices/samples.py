@@ -105,22 +105,37 @@ class SampleBatch:
             return np.concatenate(parts)
 
         return SampleBatch(
-            t_s=cat("t_s"), station=cat("station"), xyz_cm=cat("xyz_cm"), frame=cat("frame"),
-            flags=cat("flags"), distortion=cat("distortion"), stylus=cat("stylus"),
-            sync=cat("sync"), host_t_s=cat("host_t_s"), quat_wxyz=cat("quat_wxyz"),
+            t_s=cat("t_s"),
+            station=cat("station"),
+            xyz_cm=cat("xyz_cm"),
+            frame=cat("frame"),
+            flags=cat("flags"),
+            distortion=cat("distortion"),
+            stylus=cat("stylus"),
+            sync=cat("sync"),
+            host_t_s=cat("host_t_s"),
+            quat_wxyz=cat("quat_wxyz"),
             euler_deg=cat("euler_deg"),
         )  # type: ignore[arg-type]
 
     def select(self, mask: np.ndarray) -> SampleBatch:
         """The samples where `mask` (N,) bool is true."""
+
         def pick(a: np.ndarray | None) -> np.ndarray | None:
             return None if a is None else a[mask]
 
         return SampleBatch(
-            t_s=self.t_s[mask], station=self.station[mask], xyz_cm=self.xyz_cm[mask],
-            frame=self.frame[mask], flags=self.flags[mask], distortion=self.distortion[mask],
-            stylus=self.stylus[mask], sync=self.sync[mask], host_t_s=self.host_t_s[mask],
-            quat_wxyz=pick(self.quat_wxyz), euler_deg=pick(self.euler_deg),
+            t_s=self.t_s[mask],
+            station=self.station[mask],
+            xyz_cm=self.xyz_cm[mask],
+            frame=self.frame[mask],
+            flags=self.flags[mask],
+            distortion=self.distortion[mask],
+            stylus=self.stylus[mask],
+            sync=self.sync[mask],
+            host_t_s=self.host_t_s[mask],
+            quat_wxyz=pick(self.quat_wxyz),
+            euler_deg=pick(self.euler_deg),
         )
 
 

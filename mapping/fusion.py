@@ -45,8 +45,9 @@ class FusedMap:
     spec: the common grid; threshold: occupancy threshold of every map; sources: name -> model.
     """
 
-    def __init__(self, spec: GridSpec, threshold: float, sources: Mapping[str, SensorModel],
-                 prior: float = 0.5) -> None:
+    def __init__(
+        self, spec: GridSpec, threshold: float, sources: Mapping[str, SensorModel], prior: float = 0.5
+    ) -> None:
         if not sources:
             raise MappingError("FusedMap sources is empty, expected at least one name -> sensor model")
         if not (0.0 < float(prior) < 1.0):
@@ -66,13 +67,15 @@ class FusedMap:
                 self._local[name] = ProbabilisticMap(spec, model, self.threshold)
             else:
                 self._local[name] = ProbabilisticMap.from_logodds_q(
-                    spec, np.full(spec.size, self.prior_q, np.int64), self.threshold, model)
+                    spec, np.full(spec.size, self.prior_q, np.int64), self.threshold, model
+                )
         # sum of K priors minus (K - 1) priors: the fused map starts at one prior
         if self.prior_q == 0:
             self._fused = ProbabilisticMap(spec, None, self.threshold)
         else:
             self._fused = ProbabilisticMap.from_logodds_q(
-                spec, np.full(spec.size, self.prior_q, np.int64), self.threshold)
+                spec, np.full(spec.size, self.prior_q, np.int64), self.threshold
+            )
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -144,8 +147,9 @@ class FusedMap:
         total -= (len(self._local) - 1) * self.prior_q
         return ProbabilisticMap.from_logodds_q(self.spec, total, self.threshold)
 
-    def update_by_station(self, points_tracker_cm: np.ndarray, station: np.ndarray,
-                          names: Mapping[int, str]) -> dict[str, UpdateStats]:
+    def update_by_station(
+        self, points_tracker_cm: np.ndarray, station: np.ndarray, names: Mapping[int, str]
+    ) -> dict[str, UpdateStats]:
         """Route (N, 3) points to the sources named by their (N,) station via `names` (station -> name).
 
         A station without a name in `names`, or whose name is not a source, is an error.

@@ -279,14 +279,13 @@ class ProbabilisticMap:
 
     # ------------------------------------------------------------------ construction
     @classmethod
-    def from_logodds_q(cls, spec: GridSpec, logodds_q: np.ndarray, threshold: float = 0.7,
-                       model: SensorModel | None = None) -> ProbabilisticMap:
+    def from_logodds_q(
+        cls, spec: GridSpec, logodds_q: np.ndarray, threshold: float = 0.7, model: SensorModel | None = None
+    ) -> ProbabilisticMap:
         """A map holding `logodds_q` ((n, n, n) or (n**3,) int64); O(grid) once (fusion uses it)."""
         a = np.asarray(logodds_q)
         if a.size != spec.size or a.dtype.kind not in "iu":
-            raise MappingError(
-                f"logodds_q has shape {a.shape} dtype {a.dtype}, expected {spec.shape} int64"
-            )
+            raise MappingError(f"logodds_q has shape {a.shape} dtype {a.dtype}, expected {spec.shape} int64")
         m = cls(spec, model, threshold)
         m._lq = a.astype(np.int64, copy=True).reshape(-1)
         m._touched = m._lq != 0
@@ -302,8 +301,16 @@ class ProbabilisticMap:
         m._lq = self._lq.copy()
         m._touched = self._touched.copy()
         m._occ_append(self.occupied_flat())
-        for name in ("touched_count", "m000", "m100", "m010", "m001", "samples_used",
-                     "samples_outside", "samples_nonfinite"):
+        for name in (
+            "touched_count",
+            "m000",
+            "m100",
+            "m010",
+            "m001",
+            "samples_used",
+            "samples_outside",
+            "samples_nonfinite",
+        ):
             setattr(m, name, getattr(self, name))
         return m
 
@@ -324,7 +331,7 @@ class ProbabilisticMap:
             self._locator = _Locator(self.spec)
         locator = self._locator
         for start in range(0, p.shape[0], CHUNK):
-            chunk = p[start:start + CHUNK]
+            chunk = p[start : start + CHUNK]
             flat, d2_cm2, ok = locator.locate(chunk)
             n_in = flat.shape[0]
             if n_in != chunk.shape[0]:
@@ -362,8 +369,10 @@ class ProbabilisticMap:
         if idx.size and (idx.min() < 0 or idx.max() >= self.spec.size):
             raise MappingError(f"flat_idx spans {idx.min()}..{idx.max()}, expected 0..{self.spec.size - 1}")
         for start in range(0, idx.size, CHUNK):
-            self._apply(idx[start:start + CHUNK].astype(np.int64, copy=False),
-                        dq[start:start + CHUNK].astype(np.int64, copy=False))
+            self._apply(
+                idx[start : start + CHUNK].astype(np.int64, copy=False),
+                dq[start : start + CHUNK].astype(np.int64, copy=False),
+            )
 
     @staticmethod
     def _unique(values: np.ndarray) -> np.ndarray:
@@ -420,10 +429,10 @@ class ProbabilisticMap:
             cap = max(end, 2 * self._occ_buf.size)
             self._occ_buf = np.resize(self._occ_buf, cap)
             alive = np.zeros(cap, dtype=bool)
-            alive[:self._occ_len] = self._occ_alive[:self._occ_len]
+            alive[: self._occ_len] = self._occ_alive[: self._occ_len]
             self._occ_alive = alive
-        self._occ_buf[self._occ_len:end] = cells
-        self._occ_alive[self._occ_len:end] = True
+        self._occ_buf[self._occ_len : end] = cells
+        self._occ_alive[self._occ_len : end] = True
         self._occ_pos[cells] = np.arange(self._occ_len, end, dtype=np.int32)
         self._occ_len = end
         self._occ_sorted = None
@@ -435,7 +444,7 @@ class ProbabilisticMap:
         self._occ_dead += cells.size
         self._occ_sorted = None
         if self._occ_dead * 2 > self._occ_len:
-            live = self._occ_buf[:self._occ_len][self._occ_alive[:self._occ_len]]
+            live = self._occ_buf[: self._occ_len][self._occ_alive[: self._occ_len]]
             self._occ_len = self._occ_dead = 0
             self._occ_alive[:] = False
             self._occ_append(live)

@@ -54,8 +54,9 @@ def chamfer_cm(a: np.ndarray, b: np.ndarray) -> float:
     return 0.5 * (float(nearest_distances(pa, pb).mean()) + float(nearest_distances(pb, pa).mean()))
 
 
-def f_score(pred: np.ndarray, truth: np.ndarray, tol_cm: float,
-            pred_dist_cm: np.ndarray | None = None) -> tuple[float, float, float]:
+def f_score(
+    pred: np.ndarray, truth: np.ndarray, tol_cm: float, pred_dist_cm: np.ndarray | None = None
+) -> tuple[float, float, float]:
     """F-score at a tolerance: `(f, precision, recall)`, each in [0, 1].
 
     precision: fraction of `pred` within `tol_cm` of `truth`; recall: fraction of `truth` within
@@ -69,8 +70,9 @@ def f_score(pred: np.ndarray, truth: np.ndarray, tol_cm: float,
     pt = _points("truth", truth, allow_empty=False)
     if pp.shape[0] == 0:
         return 0.0, 0.0, 0.0
-    d_pred = nearest_distances(pp, pt) if pred_dist_cm is None else np.abs(
-        np.asarray(pred_dist_cm, dtype=float))
+    d_pred = (
+        nearest_distances(pp, pt) if pred_dist_cm is None else np.abs(np.asarray(pred_dist_cm, dtype=float))
+    )
     if d_pred.shape != (pp.shape[0],):
         raise MappingError(f"pred_dist_cm has shape {d_pred.shape}, expected ({pp.shape[0]},)")
     precision = float(np.mean(d_pred <= tol_cm))

@@ -15,15 +15,28 @@ import numpy as np
 from mapping.errors import MappingError
 
 _PLY_TYPES: dict[str, str] = {
-    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
-    "short": "i2", "int16": "i2", "ushort": "u2", "uint16": "u2",
-    "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
-    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
+    "char": "i1",
+    "int8": "i1",
+    "uchar": "u1",
+    "uint8": "u1",
+    "short": "i2",
+    "int16": "i2",
+    "ushort": "u2",
+    "uint16": "u2",
+    "int": "i4",
+    "int32": "i4",
+    "uint": "u4",
+    "uint32": "u4",
+    "float": "f4",
+    "float32": "f4",
+    "double": "f8",
+    "float64": "f8",
 }
 
 
-def write_ply(path: str | Path, xyz_cm: np.ndarray, probability: np.ndarray | None = None, *,
-              binary: bool = True) -> None:
+def write_ply(
+    path: str | Path, xyz_cm: np.ndarray, probability: np.ndarray | None = None, *, binary: bool = True
+) -> None:
     """Write (N, 3) points (cm; float32 x, y, z) and optional (N,) `probability` as a PLY cloud.
 
     binary_little_endian by default (ascii with binary=False); written to a temporary file in the
@@ -41,8 +54,12 @@ def write_ply(path: str | Path, xyz_cm: np.ndarray, probability: np.ndarray | No
             raise MappingError(f"PLY probability has {prob.shape[0]} values, expected {n}")
         names.append("probability")
         cols.append(prob)
-    header = ["ply", f"format {'binary_little_endian' if binary else 'ascii'} 1.0",
-              "comment graspmap occupied cell centres, cm", f"element vertex {n}"]
+    header = [
+        "ply",
+        f"format {'binary_little_endian' if binary else 'ascii'} 1.0",
+        "comment graspmap occupied cell centres, cm",
+        f"element vertex {n}",
+    ]
     header += [f"property float {name}" for name in names]
     header.append("end_header")
     head = ("\n".join(header) + "\n").encode("ascii")
@@ -164,7 +181,7 @@ def _read_ply(path: Path) -> np.ndarray:
     if fmt == "ascii":
         lines = raw[body:].decode("ascii", errors="replace").splitlines()
         skip = sum(e.count for e in elements[:vi])
-        rows = lines[skip:skip + vertex.count]
+        rows = lines[skip : skip + vertex.count]
         if len(rows) < vertex.count:
             raise MappingError(f"{path}: PLY has {len(rows)} vertex lines, expected {vertex.count}")
         if any(t == "list" for _, t in vertex.props):

@@ -133,7 +133,7 @@ class DecayModel:
         deltas: list[np.ndarray] = []
         step = max(1, (1 << 20) // len(offs) ** 3)
         for s in range(0, points_ws_cm.shape[0], step):
-            u = points_ws_cm[s:s + step] * (1.0 / spec.cell_cm)
+            u = points_ws_cm[s : s + step] * (1.0 / spec.cell_cm)
             base = np.floor(u).astype(np.int64)
             np.clip(base, 0, n - 1, out=base)
             idx = base[:, :, None] + offs[None, None, :]  # (N, 3, K) per-axis candidate cells
@@ -163,14 +163,11 @@ class HitModel:
 
     name = "hit"
 
-    def __init__(self, p_hit: float = 0.7, clamp_min_p: float = 0.12,
-                 clamp_max_p: float = 0.97) -> None:
+    def __init__(self, p_hit: float = 0.7, clamp_min_p: float = 0.12, clamp_max_p: float = 0.97) -> None:
         if not (0.5 < p_hit < 1.0):
             raise MappingError(f"sensor model p_hit is {p_hit}, expected 0.5 < p_hit < 1")
         if not (0.0 < clamp_min_p < 0.5 < clamp_max_p < 1.0):
-            raise MappingError(
-                f"hit clamp is {clamp_min_p}..{clamp_max_p}, expected 0 < min < 0.5 < max < 1"
-            )
+            raise MappingError(f"hit clamp is {clamp_min_p}..{clamp_max_p}, expected 0 < min < 0.5 < max < 1")
         self.p_hit = float(p_hit)
         self.clamp_min_p = float(clamp_min_p)
         self.clamp_max_p = float(clamp_max_p)

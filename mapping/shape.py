@@ -26,7 +26,17 @@ UP_TRACKER: tuple[float, float, float] = (0.0, 0.0, -1.0)
 
 #: Order of `superquadric` in the npz and of `Superquadric.params()`.
 SUPERQUADRIC_FIELDS: tuple[str, ...] = (
-    "a1_cm", "a2_cm", "a3_cm", "e1", "e2", "cx_cm", "cy_cm", "cz_cm", "rx_rad", "ry_rad", "rz_rad",
+    "a1_cm",
+    "a2_cm",
+    "a3_cm",
+    "e1",
+    "e2",
+    "cx_cm",
+    "cy_cm",
+    "cz_cm",
+    "rx_rad",
+    "ry_rad",
+    "rz_rad",
 )
 
 #: Bounds of the shape exponents: below 0.1 the inside-outside function is numerically a box edge,
@@ -101,12 +111,15 @@ class Superquadric:
         """Inverse of `params()`."""
         p = np.asarray(params, dtype=float).reshape(-1)
         if p.shape != (11,) or not np.all(np.isfinite(p)):
-            raise MappingError(f"superquadric params are {p!r}, expected 11 finite numbers "
-                               f"({', '.join(SUPERQUADRIC_FIELDS)})")
+            raise MappingError(
+                f"superquadric params are {p!r}, expected 11 finite numbers "
+                f"({', '.join(SUPERQUADRIC_FIELDS)})"
+            )
         if np.any(p[:3] <= 0) or np.any(p[3:5] <= 0):
             raise MappingError(f"superquadric sizes {p[:3]} and exponents {p[3:5]} must be > 0")
-        return cls(p[:3].copy(), float(p[3]), float(p[4]), p[5:8].copy(),
-                   Rotation.from_rotvec(p[8:11]).as_matrix())
+        return cls(
+            p[:3].copy(), float(p[3]), float(p[4]), p[5:8].copy(), Rotation.from_rotvec(p[8:11]).as_matrix()
+        )
 
     @property
     def volume_cm3(self) -> float:
@@ -167,8 +180,7 @@ def fit_superquadric(
         if np.linalg.det(rot) < 0:
             rot[:, 0] = -rot[:, 0]
         q = (pts - centre) @ rot
-        half = np.maximum(0.5 * (np.percentile(q, 99, axis=0) - np.percentile(q, 1, axis=0)),
-                          scale_cm)
+        half = np.maximum(0.5 * (np.percentile(q, 99, axis=0) - np.percentile(q, 1, axis=0)), scale_cm)
         c0 = centre + rot @ (0.5 * (np.percentile(q, 99, axis=0) + np.percentile(q, 1, axis=0)))
         rv = Rotation.from_matrix(rot).as_rotvec()
         for e1, e2 in ((1.0, 1.0), (0.3, 1.0), (0.3, 0.3)):
@@ -196,8 +208,9 @@ def fit_superquadric(
 
         x0 = np.clip(x0, lo + 1e-9, hi - 1e-9)
         try:
-            return least_squares(fun, x0, bounds=(lo, hi), loss="soft_l1", f_scale=scale_cm,
-                                 x_scale="jac", max_nfev=nfev)
+            return least_squares(
+                fun, x0, bounds=(lo, hi), loss="soft_l1", f_scale=scale_cm, x_scale="jac", max_nfev=nfev
+            )
         except ValueError:  # a start the solver cannot use; the others remain
             return None
 
@@ -209,9 +222,14 @@ def fit_superquadric(
     best = min(refined or rough[:1], key=lambda r: r.cost)
     x = best.x
     r = _radial_residual(x, pts)
-    return Superquadric(x[:3].copy(), float(x[3]), float(x[4]), x[5:8].copy(),
-                        Rotation.from_rotvec(x[8:11]).as_matrix(),
-                        rms_cm=float(np.sqrt(np.average(r * r, weights=w))))
+    return Superquadric(
+        x[:3].copy(),
+        float(x[3]),
+        float(x[4]),
+        x[5:8].copy(),
+        Rotation.from_rotvec(x[8:11]).as_matrix(),
+        rms_cm=float(np.sqrt(np.average(r * r, weights=w))),
+    )
 
 
 def primitive_name(sq: Superquadric, *, round_tol: float = 0.35, equal_tol: float = 0.15) -> str:
@@ -256,11 +274,14 @@ def superquadric_mesh(params: np.ndarray | Superquadric, n: int = 24) -> tuple[n
     ce, se = spow(np.cos(eta), sq.e1), spow(np.sin(eta), sq.e1)
     cw, sw = spow(np.cos(omega), sq.e2), spow(np.sin(omega), sq.e2)
     a1, a2, a3 = sq.a_cm
-    ring = np.stack([
-        a1 * ce[:, None] * cw[None, :],
-        a2 * ce[:, None] * sw[None, :],
-        np.broadcast_to(a3 * se[:, None], (n, 2 * n)),
-    ], axis=-1).reshape(-1, 3)
+    ring = np.stack(
+        [
+            a1 * ce[:, None] * cw[None, :],
+            a2 * ce[:, None] * sw[None, :],
+            np.broadcast_to(a3 * se[:, None], (n, 2 * n)),
+        ],
+        axis=-1,
+    ).reshape(-1, 3)
     local = np.vstack([ring, [[0.0, 0.0, -a3], [0.0, 0.0, a3]]])
     m = 2 * n
     south, north = n * m, n * m + 1
@@ -301,8 +322,9 @@ def _as_weights(weights: np.ndarray | None, n: int) -> np.ndarray:
     return w
 
 
-def principal_axes(points: np.ndarray, weights: np.ndarray | None = None
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def principal_axes(
+    points: np.ndarray, weights: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Weighted central moments of (N, 3) points: `(centroid (3,), axes (3, 3), variances (3,))`.
 
     axes: one unit axis per row, by decreasing variance (eigenvalues of the covariance, i.e. of
@@ -329,8 +351,14 @@ def _sign_axes(axes: np.ndarray) -> np.ndarray:
     return out
 
 
-def cluster_cells(points: np.ndarray, weights: np.ndarray, link_cm: float, min_neighbours: int = 3,
-                  keep_fraction: float = 0.05, density_factor: float = 2.0) -> np.ndarray:
+def cluster_cells(
+    points: np.ndarray,
+    weights: np.ndarray,
+    link_cm: float,
+    min_neighbours: int = 3,
+    keep_fraction: float = 0.05,
+    density_factor: float = 2.0,
+) -> np.ndarray:
     """Keep mask (N,) of the object's cells among (N, 3) occupied cell centres (cm).
 
     A density test, then a tolerant linking (DBSCAN-like): a cell is a core cell when its
@@ -377,8 +405,14 @@ def cluster_cells(points: np.ndarray, weights: np.ndarray, link_cm: float, min_n
     return np.isin(labels, keep_labels) & valid
 
 
-def robust_span(values: np.ndarray, weights: np.ndarray | None = None, *, trim: float = 0.0,
-                gap_cm: float = math.inf, max_trim: float = 0.03) -> float:
+def robust_span(
+    values: np.ndarray,
+    weights: np.ndarray | None = None,
+    *,
+    trim: float = 0.0,
+    gap_cm: float = math.inf,
+    max_trim: float = 0.03,
+) -> float:
     """Span of (N,) projected cell positions (cm) without the strays at either end.
 
     First the weighted `trim` quantile is cut at each end (strays carry little evidence), then,
@@ -395,14 +429,14 @@ def robust_span(values: np.ndarray, weights: np.ndarray | None = None, *, trim: 
         cw = np.cumsum(w) / w.sum()
         lo = min(int(np.searchsorted(cw, trim)), v.size - 1)
         hi = max(min(int(np.searchsorted(cw, 1.0 - trim)), v.size - 1), lo)
-        v = v[lo:hi + 1]
+        v = v[lo : hi + 1]
     k = min(v.size - 1, max(1, math.ceil(max_trim * v.size)))
     lo_i, hi_i = 0, v.size - 1
     gaps = np.diff(v)
     low = np.flatnonzero(gaps[:k] > gap_cm)  # gap i lies between v[i] and v[i + 1]
     if low.size:
         lo_i = int(low[-1]) + 1
-    high = np.flatnonzero(gaps[v.size - 1 - k:] > gap_cm)
+    high = np.flatnonzero(gaps[v.size - 1 - k :] > gap_cm)
     if high.size:
         hi_i = v.size - 1 - k + int(high[0])
     return float(v[hi_i] - v[lo_i])
@@ -456,9 +490,16 @@ class RevolutionProfile:
         return float(np.pi * np.sum(r * r) * dh)
 
 
-def _window_stat(h: np.ndarray, values: np.ndarray, step: float, half: float, q: float,
-                 min_count: int, sector: np.ndarray | None = None, min_sectors: int = 4
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _window_stat(
+    h: np.ndarray,
+    values: np.ndarray,
+    step: float,
+    half: float,
+    q: float,
+    min_count: int,
+    sector: np.ndarray | None = None,
+    min_sectors: int = 4,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The `q` quantile of `values` of the cells within +-`half` (cm) of each slice of `step` along h.
 
     With `sector` (N,) int (the cells' azimuth sectors): the median over the sectors (holding at
@@ -478,9 +519,9 @@ def _window_stat(h: np.ndarray, values: np.ndarray, step: float, half: float, q:
     b = np.searchsorted(hs, centres + half, "right")
     val = np.full(n_s, np.nan)
     for s in np.flatnonzero(b - a >= min_count):
-        v = vs[a[s]:b[s]]
+        v = vs[a[s] : b[s]]
         if ss is not None:
-            sec = ss[a[s]:b[s]]
+            sec = ss[a[s] : b[s]]
             o = np.lexsort((v, sec))
             sec, vo = sec[o], v[o]
             _, first, counts = np.unique(sec, return_index=True, return_counts=True)
@@ -497,9 +538,16 @@ def _window_stat(h: np.ndarray, values: np.ndarray, step: float, half: float, q:
     return filled[sl], centres, val
 
 
-def revolution_profile(points: np.ndarray, axis: np.ndarray | tuple[float, float, float], *,
-                       cell_cm: float, window_cm: float = 1.0, quantile: float = 0.75,
-                       iterations: int = 3, min_count: int = 5) -> RevolutionProfile:
+def revolution_profile(
+    points: np.ndarray,
+    axis: np.ndarray | tuple[float, float, float],
+    *,
+    cell_cm: float,
+    window_cm: float = 1.0,
+    quantile: float = 0.75,
+    iterations: int = 3,
+    min_count: int = 5,
+) -> RevolutionProfile:
     """Fit a surface of revolution about `axis` to (N, 3) cell centres (cm), N >= 1.
 
     The profile's radius at each height is the median over `PROFILE_SECTORS` azimuth sectors of
@@ -527,8 +575,9 @@ def revolution_profile(points: np.ndarray, axis: np.ndarray | tuple[float, float
         radial = d - h[:, None] * ax
         rho = np.linalg.norm(radial, axis=1)
         phi = np.arctan2(radial @ b2, radial @ b1)
-        sector = np.minimum(((phi + np.pi) / (2.0 * np.pi) * PROFILE_SECTORS).astype(np.int64),
-                            PROFILE_SECTORS - 1)
+        sector = np.minimum(
+            ((phi + np.pi) / (2.0 * np.pi) * PROFILE_SECTORS).astype(np.int64), PROFILE_SECTORS - 1
+        )
         r_at, centres, _ = _window_stat(h, rho, cell_cm, window_cm, quantile, 3, sector)
         res = rho - r_at
         if it == iterations:
@@ -546,8 +595,9 @@ def revolution_profile(points: np.ndarray, axis: np.ndarray | tuple[float, float
         _, s_centres, slice_r = _window_stat(h[side], rho[side], cell_cm, window_cm, 0.5, min_count)
     else:
         scale, s_centres, slice_r = math.inf, centres, np.full(centres.shape, np.nan)
-    return RevolutionProfile(ax, c, h, rho, r_at, scale, _anisotropy(radial, res, ax, 2.0 * near_cm),
-                             s_centres, slice_r)
+    return RevolutionProfile(
+        ax, c, h, rho, r_at, scale, _anisotropy(radial, res, ax, 2.0 * near_cm), s_centres, slice_r
+    )
 
 
 def _across_basis(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -632,22 +682,27 @@ class ShapeReport:
         if self.superquadric is not None:
             sq = self.superquadric
             a = ", ".join(f"{v:.2f}" for v in sq.a_cm)
-            lines.append(f"superquadric: a = ({a}) cm, e1 = {sq.e1:.2f}, e2 = {sq.e2:.2f}, "
-                         f"rms {sq.rms_cm:.2f} cm")
+            lines.append(
+                f"superquadric: a = ({a}) cm, e1 = {sq.e1:.2f}, e2 = {sq.e2:.2f}, rms {sq.rms_cm:.2f} cm"
+            )
         lines.extend(self.notes)
         return lines
 
 
-def _cells_of(source: Any, weights: np.ndarray | None, cell_cm: float | None
-              ) -> tuple[np.ndarray, np.ndarray, float]:
+def _cells_of(
+    source: Any, weights: np.ndarray | None, cell_cm: float | None
+) -> tuple[np.ndarray, np.ndarray, float]:
     """(centres (M, 3) cm, weights (M,), cell_cm) from a map or from arrays."""
     if hasattr(source, "occupied_ijk") and hasattr(source, "spec"):
         spec = source.spec
         centres = spec.cell_centres_ws(source.occupied_ijk())
         if weights is None:
             lq = np.asarray(source.logodds_q).reshape(-1)
-            w = lq[source.occupied_flat()].astype(float) if hasattr(source, "occupied_flat") else \
-                np.ones(centres.shape[0])
+            w = (
+                lq[source.occupied_flat()].astype(float)
+                if hasattr(source, "occupied_flat")
+                else np.ones(centres.shape[0])
+            )
         else:
             w = _as_weights(weights, centres.shape[0])
         return centres, np.maximum(w, 0.0) + 1e-12, float(spec.cell_cm)
@@ -696,15 +751,27 @@ def measure(
     way; volume from the accepted fit, else the convex hull.
     """
     if extent_method not in EXTENT_METHODS:
-        raise MappingError(f"extent_method is {extent_method!r}, expected one of "
-                           f"{', '.join(EXTENT_METHODS)}")
+        raise MappingError(f"extent_method is {extent_method!r}, expected one of {', '.join(EXTENT_METHODS)}")
     pts, w, cell = _cells_of(source, weights, cell_cm)
     m = pts.shape[0]
     if m == 0:
         nan3 = np.full(3, np.nan)
-        return ShapeReport(0, 0, np.zeros((0, 3)), np.zeros(0), nan3, np.full((3, 3), np.nan),
-                           nan3, math.nan, math.nan, math.nan, None, "none", "none",
-                           notes=("no occupied cells to measure",))
+        return ShapeReport(
+            0,
+            0,
+            np.zeros((0, 3)),
+            np.zeros(0),
+            nan3,
+            np.full((3, 3), np.nan),
+            nan3,
+            math.nan,
+            math.nan,
+            math.nan,
+            None,
+            "none",
+            "none",
+            notes=("no occupied cells to measure",),
+        )
     keep = cluster_cells(pts, w, link_cells * cell, min_neighbours, keep_fraction, density_factor)
     if keep.sum() < 4:  # too little structure to judge strays: measure everything
         keep = np.ones(m, dtype=bool)
@@ -734,16 +801,17 @@ def measure(
             keep[idx[off]] = False
             sq = fit_superquadric(pts[keep], w[keep], scale_cm=cell, init=sq)
         if not accepted:
-            notes.append(f"superquadric not used for sizes: {off.mean():.0%} of cells off it, "
-                         f"reaches {reach:.1f} cm beyond them")
+            notes.append(
+                f"superquadric not used for sizes: {off.mean():.0%} of cells off it, "
+                f"reaches {reach:.1f} cm beyond them"
+            )
     elif fit:
         notes.append(f"superquadric not fitted: {int(keep.sum())} cells, expected at least 11")
     kp, kw = pts[keep], w[keep]
     centroid, axes, _ = principal_axes(kp, kw)
     axisymmetric = profile is not None and _is_axisymmetric(profile, cell)
     if extent_method == "auto":
-        method = "superquadric" if (sq is not None and accepted) else \
-            "profile" if axisymmetric else "span"
+        method = "superquadric" if (sq is not None and accepted) else "profile" if axisymmetric else "span"
     elif extent_method == "superquadric":
         method = "superquadric" if sq is not None else "span"
     elif extent_method == "profile":
@@ -773,8 +841,11 @@ def measure(
         height, diam = float(widths[0]), float(widths[1:].max())
     elif method == "profile":
         assert profile is not None
-        pr = revolution_profile(kp, profile.axis, cell_cm=cell) if profile.rho_cm.size != kp.shape[0] \
+        pr = (
+            revolution_profile(kp, profile.axis, cell_cm=cell)
+            if profile.rho_cm.size != kp.shape[0]
             else profile
+        )
         ax = pr.axis
         across = axes - np.outer(axes @ ax, ax)  # the moment axes made perpendicular to the axis
         b1 = across[int(np.argmax(np.linalg.norm(across, axis=1)))]
@@ -814,12 +885,15 @@ def measure(
 
 def _is_axisymmetric(profile: RevolutionProfile, cell_cm: float) -> bool:
     """Whether the profile describes the body (a body of revolution), see AXISYMMETRIC_MAX_*."""
-    return bool(profile.scale_cm <= max(AXISYMMETRIC_MAX_SCALE_CM, cell_cm)
-                and profile.anisotropy_cm <= AXISYMMETRIC_MAX_ANISOTROPY_CM)
+    return bool(
+        profile.scale_cm <= max(AXISYMMETRIC_MAX_SCALE_CM, cell_cm)
+        and profile.anisotropy_cm <= AXISYMMETRIC_MAX_ANISOTROPY_CM
+    )
 
 
-def _best_profile(points: np.ndarray, weights: np.ndarray, up: np.ndarray, cell_cm: float
-                  ) -> RevolutionProfile:
+def _best_profile(
+    points: np.ndarray, weights: np.ndarray, up: np.ndarray, cell_cm: float
+) -> RevolutionProfile:
     """The revolution profile about whichever of `up` and the three moment axes fits best (the
     smallest residual scale), so a lying bottle or a tilted can is profiled about its own axis."""
     _, axes, _ = principal_axes(points, weights)

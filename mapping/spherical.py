@@ -46,14 +46,19 @@ def angles(n_theta: int = DEFAULT_N_THETA, n_phi: int = DEFAULT_N_PHI) -> tuple[
 def directions(theta: np.ndarray, phi: np.ndarray) -> np.ndarray:
     """(n_theta, n_phi, 3) unit vectors for the angle grids."""
     st, ct = np.sin(theta)[:, None], np.cos(theta)[:, None]
-    return np.stack(
-        np.broadcast_arrays(st * np.cos(phi)[None, :], st * np.sin(phi)[None, :], ct), axis=-1
-    )
+    return np.stack(np.broadcast_arrays(st * np.cos(phi)[None, :], st * np.sin(phi)[None, :], ct), axis=-1)
 
 
-def spherical_grid(probability: np.ndarray, spec: GridSpec, centroid_ws_cm: np.ndarray,
-                   n_r: int | None = None, n_theta: int = DEFAULT_N_THETA,
-                   n_phi: int = DEFAULT_N_PHI, *, order: int = 0) -> SphericalGrid:
+def spherical_grid(
+    probability: np.ndarray,
+    spec: GridSpec,
+    centroid_ws_cm: np.ndarray,
+    n_r: int | None = None,
+    n_theta: int = DEFAULT_N_THETA,
+    n_phi: int = DEFAULT_N_PHI,
+    *,
+    order: int = 0,
+) -> SphericalGrid:
     """Resample `probability` (n, n, n) around `centroid_ws_cm` (3,) workspace cm.
 
     Radii run from 0 in steps of half a cell (unless `n_r` is given) out to the farthest workspace
@@ -94,10 +99,17 @@ def shell_from_grid(grid: SphericalGrid, threshold: float) -> np.ndarray:
     return np.where(any_hit, radius, np.nan)
 
 
-def shell_radius(probability: np.ndarray, spec: GridSpec, centroid_ws_cm: np.ndarray,
-                 threshold: float = 0.7, n_theta: int = DEFAULT_N_THETA,
-                 n_phi: int = DEFAULT_N_PHI, n_r: int | None = None, *, order: int = 0
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def shell_radius(
+    probability: np.ndarray,
+    spec: GridSpec,
+    centroid_ws_cm: np.ndarray,
+    threshold: float = 0.7,
+    n_theta: int = DEFAULT_N_THETA,
+    n_phi: int = DEFAULT_N_PHI,
+    n_r: int | None = None,
+    *,
+    order: int = 0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The spherical shell: (radius_cm (n_theta, n_phi), theta (n_theta,), phi (n_phi,)).
 
     radius is the outermost r where the resampled probability >= threshold along each direction
@@ -112,8 +124,7 @@ def shell_radius(probability: np.ndarray, spec: GridSpec, centroid_ws_cm: np.nda
     return shell_from_grid(grid, threshold), grid.theta, grid.phi
 
 
-def shell_mesh(radius: np.ndarray, theta: np.ndarray, phi: np.ndarray
-               ) -> tuple[np.ndarray, np.ndarray]:
+def shell_mesh(radius: np.ndarray, theta: np.ndarray, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(vertices (V, 3) float32 cm object frame, triangles (T, 3) uint32) of the shell r(theta, phi).
 
     One vertex per finite radius; quads between neighbouring angles (phi wraps around) become two
@@ -147,8 +158,11 @@ def shell_mesh(radius: np.ndarray, theta: np.ndarray, phi: np.ndarray
         nv += 1
         i0 = index[ring]
         i1 = index[ring, np.r_[1:npf, 0]]
-        fan = np.stack([np.full(npf, pole), i0, i1], -1) if ring == 0 else \
-            np.stack([np.full(npf, pole), i1, i0], -1)
+        fan = (
+            np.stack([np.full(npf, pole), i0, i1], -1)
+            if ring == 0
+            else np.stack([np.full(npf, pole), i1, i0], -1)
+        )
         tris.append(fan[(fan >= 0).all(axis=1)])
     vertices = np.concatenate(verts).astype(np.float32)
     triangles = np.concatenate(tris).astype(np.uint32) if tris else np.empty((0, 3), np.uint32)

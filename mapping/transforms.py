@@ -42,6 +42,7 @@ def _out(arr: np.ndarray, single: bool) -> np.ndarray:
 
 # ----------------------------------------------------------------------------- Euler angles
 
+
 def rotation_from_euler_deg(euler_deg: object) -> np.ndarray:
     """R = Rz(az) Ry(el) Rx(roll) from Liberty Euler angles.
 
@@ -82,6 +83,7 @@ def euler_deg_from_rotation(rotation: object) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- quaternions
+
 
 def normalize_quat_wxyz(quat_wxyz: object, tol: float = QUAT_NORM_TOL) -> np.ndarray:
     """Unit quaternions from `quat_wxyz` (4,) or (N, 4); raises if a norm is further than `tol` from 1."""
@@ -138,20 +140,48 @@ def quat_wxyz_from_rotation(rotation: object) -> np.ndarray:
         rm = r[m]
         if case == 0:
             s = 2.0 * np.sqrt(1.0 + tr[m])
-            q[m] = np.stack([0.25 * s, (rm[:, 2, 1] - rm[:, 1, 2]) / s, (rm[:, 0, 2] - rm[:, 2, 0]) / s,
-                             (rm[:, 1, 0] - rm[:, 0, 1]) / s], axis=1)
+            q[m] = np.stack(
+                [
+                    0.25 * s,
+                    (rm[:, 2, 1] - rm[:, 1, 2]) / s,
+                    (rm[:, 0, 2] - rm[:, 2, 0]) / s,
+                    (rm[:, 1, 0] - rm[:, 0, 1]) / s,
+                ],
+                axis=1,
+            )
         elif case == 1:
             s = 2.0 * np.sqrt(1.0 + rm[:, 0, 0] - rm[:, 1, 1] - rm[:, 2, 2])
-            q[m] = np.stack([(rm[:, 2, 1] - rm[:, 1, 2]) / s, 0.25 * s, (rm[:, 0, 1] + rm[:, 1, 0]) / s,
-                             (rm[:, 0, 2] + rm[:, 2, 0]) / s], axis=1)
+            q[m] = np.stack(
+                [
+                    (rm[:, 2, 1] - rm[:, 1, 2]) / s,
+                    0.25 * s,
+                    (rm[:, 0, 1] + rm[:, 1, 0]) / s,
+                    (rm[:, 0, 2] + rm[:, 2, 0]) / s,
+                ],
+                axis=1,
+            )
         elif case == 2:
             s = 2.0 * np.sqrt(1.0 + rm[:, 1, 1] - rm[:, 0, 0] - rm[:, 2, 2])
-            q[m] = np.stack([(rm[:, 0, 2] - rm[:, 2, 0]) / s, (rm[:, 0, 1] + rm[:, 1, 0]) / s, 0.25 * s,
-                             (rm[:, 1, 2] + rm[:, 2, 1]) / s], axis=1)
+            q[m] = np.stack(
+                [
+                    (rm[:, 0, 2] - rm[:, 2, 0]) / s,
+                    (rm[:, 0, 1] + rm[:, 1, 0]) / s,
+                    0.25 * s,
+                    (rm[:, 1, 2] + rm[:, 2, 1]) / s,
+                ],
+                axis=1,
+            )
         else:
             s = 2.0 * np.sqrt(1.0 + rm[:, 2, 2] - rm[:, 0, 0] - rm[:, 1, 1])
-            q[m] = np.stack([(rm[:, 1, 0] - rm[:, 0, 1]) / s, (rm[:, 0, 2] + rm[:, 2, 0]) / s,
-                             (rm[:, 1, 2] + rm[:, 2, 1]) / s, 0.25 * s], axis=1)
+            q[m] = np.stack(
+                [
+                    (rm[:, 1, 0] - rm[:, 0, 1]) / s,
+                    (rm[:, 0, 2] + rm[:, 2, 0]) / s,
+                    (rm[:, 1, 2] + rm[:, 2, 1]) / s,
+                    0.25 * s,
+                ],
+                axis=1,
+            )
     q /= np.linalg.norm(q, axis=1, keepdims=True)
     q[q[:, 0] < 0] *= -1.0
     return _out(q, single)
@@ -207,6 +237,7 @@ def _check_rotation(r: np.ndarray, tol: float = ROTATION_TOL) -> None:
 
 # ----------------------------------------------------------------------------- rigid poses
 
+
 @dataclass(frozen=True)
 class Pose:
     """A rigid transform `<to>_from_<from>`: p_to = rotation @ p_from + translation_cm.
@@ -221,8 +252,10 @@ class Pose:
     def __post_init__(self) -> None:
         r = np.asarray(self.rotation, dtype=np.float64)
         t = np.asarray(self.translation_cm, dtype=np.float64)
-        if not ((r.shape == (3, 3) and t.shape == (3,))
-                or (r.ndim == 3 and r.shape[1:] == (3, 3) and t.shape == (r.shape[0], 3))):
+        if not (
+            (r.shape == (3, 3) and t.shape == (3,))
+            or (r.ndim == 3 and r.shape[1:] == (3, 3) and t.shape == (r.shape[0], 3))
+        ):
             raise MappingError(
                 f"Pose rotation {r.shape} and translation_cm {t.shape}, expected (3, 3) and (3,) "
                 "or (N, 3, 3) and (N, 3)"

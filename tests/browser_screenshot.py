@@ -25,8 +25,14 @@ from pathlib import Path
 import numpy as np
 
 CHROMIUM_FLAGS = (
-    "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-    "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-quic",
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+    "--disable-quic",
 )
 WINDOW = (1400, 900)
 
@@ -51,9 +57,13 @@ class DevTools:
         host, port, path = m.group(1), int(m.group(2)), m.group(3)
         self.sock = socket.create_connection((host, port), timeout=timeout_s)
         key = base64.b64encode(os.urandom(16)).decode()
-        self.sock.sendall((f"GET {path} HTTP/1.1\r\nHost: {host}:{port}\r\nUpgrade: websocket\r\n"
-                           f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\n"
-                           f"Sec-WebSocket-Version: 13\r\n\r\n").encode())
+        self.sock.sendall(
+            (
+                f"GET {path} HTTP/1.1\r\nHost: {host}:{port}\r\nUpgrade: websocket\r\n"
+                f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\n"
+                f"Sec-WebSocket-Version: 13\r\n\r\n"
+            ).encode()
+        )
         head = b""
         while b"\r\n\r\n" not in head:
             chunk = self.sock.recv(4096)
@@ -144,7 +154,7 @@ def voxel_mask(rgb: np.ndarray) -> np.ndarray:
 def world_view(rgb: np.ndarray) -> np.ndarray:
     """The part of the screenshot where the default blueprint puts the world 3D view (left, top)."""
     h, w = rgb.shape[:2]
-    return rgb[int(0.06 * h):int(0.70 * h), int(0.02 * w):int(0.58 * w)]
+    return rgb[int(0.06 * h) : int(0.70 * h), int(0.02 * w) : int(0.58 * w)]
 
 
 # ---------------------------------------------------------------------------- the browser
@@ -157,10 +167,19 @@ class Chromium:
             raise FileNotFoundError("chromium not found (apt-get install -y chromium)")
         self.profile = tempfile.mkdtemp(prefix="graspmap-chromium-")
         self.proc = subprocess.Popen(
-            [self.binary, *CHROMIUM_FLAGS, f"--user-data-dir={self.profile}",
-             "--remote-debugging-port=0", "--remote-allow-origins=*",
-             f"--window-size={WINDOW[0]},{WINDOW[1]}", url],
-            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+            [
+                self.binary,
+                *CHROMIUM_FLAGS,
+                f"--user-data-dir={self.profile}",
+                "--remote-debugging-port=0",
+                "--remote-allow-origins=*",
+                f"--window-size={WINDOW[0]},{WINDOW[1]}",
+                url,
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         self.log: list[str] = []
         port = None
         deadline = time.monotonic() + 30
@@ -213,8 +232,9 @@ class Chromium:
         self.close()
 
 
-def wait_for_voxels(url: str, *, timeout_s: float = 120.0, min_pixels: int = 300,
-                    settle_shots: int = 2) -> tuple[bytes, int, int]:
+def wait_for_voxels(
+    url: str, *, timeout_s: float = 120.0, min_pixels: int = 300, settle_shots: int = 2
+) -> tuple[bytes, int, int]:
     """Load `url`, screenshot every 2 s until the world view shows voxels and stops changing.
 
     Returns (png, voxel pixels in the world view, voxel pixels in the first screenshot). Raises
@@ -236,8 +256,10 @@ def wait_for_voxels(url: str, *, timeout_s: float = 120.0, min_pixels: int = 300
                     return png, count, first
             last_count = count
             time.sleep(2.0)  # polling the browser for a rendered frame, not a test sleep
-        raise TimeoutError(f"the viewer showed {last_count} voxel pixels after {timeout_s:.0f} s "
-                           f"(need {min_pixels}); chromium log: {''.join(browser.log[-10:])}")
+        raise TimeoutError(
+            f"the viewer showed {last_count} voxel pixels after {timeout_s:.0f} s "
+            f"(need {min_pixels}); chromium log: {''.join(browser.log[-10:])}"
+        )
 
 
 # ---------------------------------------------------------------------------- the demo server
@@ -245,11 +267,32 @@ def start_demo_server(workdir: Path, extra: tuple[str, ...] = ()) -> tuple[subpr
     """`graspmap demo --serve` in a subprocess; returns it and the web viewer URL once the session
     has ended (the process keeps serving until SIGINT)."""
     grpc, web = _free_port(), _free_port()
-    cmd = [sys.executable, "-m", "app", "demo", "--seconds", "90", "--speed", "10", "--serve",
-           "--grpc-port", str(grpc), "--web-port", str(web), "--record", str(workdir / "session"),
-           "--no-progress", *extra]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            cwd=Path(__file__).resolve().parents[1])
+    cmd = [
+        sys.executable,
+        "-m",
+        "app",
+        "demo",
+        "--seconds",
+        "90",
+        "--speed",
+        "10",
+        "--serve",
+        "--grpc-port",
+        str(grpc),
+        "--web-port",
+        str(web),
+        "--record",
+        str(workdir / "session"),
+        "--no-progress",
+        *extra,
+    ]
+    proc = subprocess.Popen(
+        cmd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=Path(__file__).resolve().parents[1],
+    )
     url = None
     deadline = time.monotonic() + 120
     assert proc.stderr is not None

@@ -22,8 +22,21 @@ def run_demo(tmp: Path, name: str, seconds: float, speed: float, extra: list[str
     """One demo subprocess; returns wall s, CPU s (user + sys of the child) and .rrd bytes."""
     rrd = tmp / f"{name}.rrd"
     sink = ["--headless"] if "headless" in name else ["--save", str(rrd)]
-    cmd = [sys.executable, "-m", "app", "demo", "--seconds", str(seconds), "--speed", str(speed),
-           "--record", str(tmp / f"{name}-session"), "--no-progress", *sink, *extra]
+    cmd = [
+        sys.executable,
+        "-m",
+        "app",
+        "demo",
+        "--seconds",
+        str(seconds),
+        "--speed",
+        str(speed),
+        "--record",
+        str(tmp / f"{name}-session"),
+        "--no-progress",
+        *sink,
+        *extra,
+    ]
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.monotonic()
@@ -46,16 +59,17 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="graspmap-measure-") as tmp_s:
         tmp = Path(tmp_s)
         print(f"demo, {args.seconds:g} s device time at --speed {args.speed:g}")
-        print(f"{'mode':8} {'rrd MB/min':>10} {'CPU s save':>10} {'CPU s headless':>14} "
-              f"{'logging, fraction of a core':>28}")
+        print(
+            f"{'mode':8} {'rrd MB/min':>10} {'CPU s save':>10} {'CPU s headless':>14} "
+            f"{'logging, fraction of a core':>28}"
+        )
         for mode, extra in modes.items():
             saved = run_demo(tmp, f"{mode}-save", args.seconds, args.speed, extra)
             bare = run_demo(tmp, f"{mode}-headless", args.seconds, args.speed, extra)
             mb_min = saved["bytes"] / 1e6 / (args.seconds / 60.0)
             # the demo runs `speed` device seconds per wall second
             frac = (saved["cpu_s"] - bare["cpu_s"]) / (args.seconds / args.speed)
-            print(f"{mode:8} {mb_min:10.2f} {saved['cpu_s']:10.2f} {bare['cpu_s']:14.2f} "
-                  f"{frac:28.3f}")
+            print(f"{mode:8} {mb_min:10.2f} {saved['cpu_s']:10.2f} {bare['cpu_s']:14.2f} {frac:28.3f}")
     return 0
 
 

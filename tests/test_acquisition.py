@@ -56,8 +56,9 @@ class CountingSource:
         j = min(self.n, i + self.per_read)
         self.state["next"] = j
         idx = np.arange(i, j)
-        return SampleBatch.from_arrays(idx.astype(float), idx % 3 + 1,
-                                       np.stack([idx, -idx, 2 * idx], axis=1).astype(float))
+        return SampleBatch.from_arrays(
+            idx.astype(float), idx % 3 + 1, np.stack([idx, -idx, 2 * idx], axis=1).astype(float)
+        )
 
     def events(self) -> list[DeviceEvent]:
         out, self._events = self._events, []
@@ -72,8 +73,9 @@ def counting(n: int, **state: Any) -> tuple[dict[str, Any], Any]:
     return st, lambda: CountingSource(st, n)
 
 
-def drain_until_end(q: queue.Queue[Any], deadline_s: float = 10.0,
-                    end_kinds: tuple[str, ...] = ("end", ERROR_KIND)) -> list[Any]:
+def drain_until_end(
+    q: queue.Queue[Any], deadline_s: float = 10.0, end_kinds: tuple[str, ...] = ("end", ERROR_KIND)
+) -> list[Any]:
     """Every item up to and including the first event of `end_kinds`."""
     items: list[Any] = []
     deadline = time.monotonic() + deadline_s
@@ -111,14 +113,16 @@ class Collector:
 
 # ---------------------------------------------------------------------------------------- tests
 
+
 def test_replay_through_the_thread_keeps_every_sample_in_order(tmp_path: Path) -> None:
     n = 5000
     rows = "".join(f"{i / 240:.6f},{i % 3 + 1},{i}.5,{-i}.25,1.0\n" for i in range(n))
     (tmp_path / "run.csv").write_text("time_s,sensor,x_cm,y_cm,z_cm\n" + rows)
     q: queue.Queue[Any] = queue.Queue(maxsize=100)
     col = Collector()
-    with AcquisitionThread(lambda: ReplaySource(tmp_path / "run.csv", speed=math.inf,
-                                                batch_size=64), q, listeners=[col]) as acq:
+    with AcquisitionThread(
+        lambda: ReplaySource(tmp_path / "run.csv", speed=math.inf, batch_size=64), q, listeners=[col]
+    ) as acq:
         items = drain_until_end(q)
     assert acq.error is None and acq.exhausted
     got = samples_of(items)
@@ -228,8 +232,7 @@ def test_stop_of_an_endless_source_joins_within_the_deadline() -> None:
 
     st: dict[str, Any] = {"next": 0, "opens": 0, "closes": 0, "reads": 0}
     q: queue.Queue[Any] = queue.Queue()
-    acq = AcquisitionThread(lambda: Silent(st, 10), q, read_timeout_s=0.05,
-                            name="test-acq").start()
+    acq = AcquisitionThread(lambda: Silent(st, 10), q, read_timeout_s=0.05, name="test-acq").start()
     assert acq._thread.name == "test-acq" and acq._thread.daemon
     deadline = time.monotonic() + 5
     while st["reads"] < 2:
@@ -253,6 +256,7 @@ def test_failing_first_open_is_an_error_not_a_retry_loop() -> None:
 
 # ------------------------------------------------- the real driver against the virtual Liberty
 
+
 def test_live_session_with_link_drops_records_and_queues_everything(tmp_path: Path) -> None:
     """Driver over TCP, the server dropping each connection after 0.7 s: the thread reconnects,
     every sample reaches both the recorder and the queue, and raw.bin decodes to samples.csv."""
@@ -267,8 +271,14 @@ def test_live_session_with_link_drops_records_and_queues_everything(tmp_path: Pa
         rec = SessionRecorder(tmp_path / "s", config_toml="[config]\ncontinuous_hz = 120\n")
 
         def factory() -> LibertyDriver:
-            return LibertyDriver(srv.url, continuous_hz=120, raw_sink=rec.on_raw,
-                                 settle_s=0.05, command_gap_s=0.01, timeout_s=0.5)
+            return LibertyDriver(
+                srv.url,
+                continuous_hz=120,
+                raw_sink=rec.on_raw,
+                settle_s=0.05,
+                command_gap_s=0.01,
+                timeout_s=0.5,
+            )
 
         acq = AcquisitionThread(factory, q, listeners=[rec], backoff_s=(0.05, 0.1)).start()
         deadline = time.monotonic() + 20
@@ -294,7 +304,7 @@ def test_live_session_with_link_drops_records_and_queues_everything(tmp_path: Pa
     lost = [i for i, x in enumerate(items) if isinstance(x, DeviceEvent) and x.kind == "link_lost"]
     before_drop = len(samples_of(items[: lost[0]]))
     assert before_drop > 0
-    after = samples_of(items[lost[1]:])
+    after = samples_of(items[lost[1] :])
     assert len(after) > 0  # the session went on after the second reconnection
     # each connection's device clock restarts; the session clock does not go back
     assert k.count("time_offset") >= 2
@@ -324,11 +334,18 @@ def test_live_path_keeps_no_python_objects_per_record(tmp_path: Path) -> None:
         rec = SessionRecorder(tmp_path / "s", config_toml="[config]\ncontinuous_hz = 240\n")
 
         def factory() -> LibertyDriver:
-            return LibertyDriver(srv.url, continuous_hz=240, raw_sink=rec.on_raw,
-                                 settle_s=0.05, command_gap_s=0.01, timeout_s=0.5)
+            return LibertyDriver(
+                srv.url,
+                continuous_hz=240,
+                raw_sink=rec.on_raw,
+                settle_s=0.05,
+                command_gap_s=0.01,
+                timeout_s=0.5,
+            )
 
         acq = AcquisitionThread(factory, q, listeners=[rec]).start()
         try:
+
             def consume_until(samples: int) -> int:
                 batches = 0
                 deadline = time.monotonic() + 30

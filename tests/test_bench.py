@@ -37,8 +37,15 @@ def test_exploration_samples_stay_mostly_in_the_workspace() -> None:
 
 
 def test_run_bench_shape_and_table() -> None:
-    res = run_bench([1000, 3000], loop_samples=300, grid_samples=800, octomap_samples=400,
-                    e2e_samples=0, load_rows=2000, replay_samples=1500)
+    res = run_bench(
+        [1000, 3000],
+        loop_samples=300,
+        grid_samples=800,
+        octomap_samples=400,
+        e2e_samples=0,
+        load_rows=2000,
+        replay_samples=1500,
+    )
     assert [r["samples"] for r in res["update"]] == [1000, 3000]
     for r in [*res["update"], res["python_loop"], res["grids"]["first_1mm"]]:
         assert set(r) == {"name", "samples", "seconds", "samples_per_s", "note"}
@@ -63,9 +70,29 @@ def test_run_bench_shape_and_table() -> None:
 
 
 def test_bench_command_json(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["bench", "--json", "--sizes", "1e3,2000", "--loop-samples", "200",
-                 "--grid-samples", "500", "--octomap-samples", "0", "--e2e-samples", "0",
-                 "--load-rows", "1e3", "--replay-samples", "0"]) == 0
+    assert (
+        main(
+            [
+                "bench",
+                "--json",
+                "--sizes",
+                "1e3,2000",
+                "--loop-samples",
+                "200",
+                "--grid-samples",
+                "500",
+                "--octomap-samples",
+                "0",
+                "--e2e-samples",
+                "0",
+                "--load-rows",
+                "1e3",
+                "--replay-samples",
+                "0",
+            ]
+        )
+        == 0
+    )
     res = json.loads(capsys.readouterr().out)
     assert [r["samples"] for r in res["update"]] == [1000, 2000]
     assert res["octomap"] is None and res["end_to_end"] is None and res["replay"] is None
@@ -81,9 +108,28 @@ def test_bench_command_rejects_bad_sizes(capsys: pytest.CaptureFixture[str]) -> 
 
 @pytest.mark.slow
 def test_bench_end_to_end_processes(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["bench", "--sizes", "1000", "--loop-samples", "100", "--grid-samples", "100",
-                 "--octomap-samples", "100", "--e2e-samples", "3000", "--load-rows", "0",
-                 "--replay-samples", "0"]) == 0
+    assert (
+        main(
+            [
+                "bench",
+                "--sizes",
+                "1000",
+                "--loop-samples",
+                "100",
+                "--grid-samples",
+                "100",
+                "--octomap-samples",
+                "100",
+                "--e2e-samples",
+                "3000",
+                "--load-rows",
+                "0",
+                "--replay-samples",
+                "0",
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert "end to end, 3000 samples CSV: graspmap map" in out
     if octomap_available():

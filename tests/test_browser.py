@@ -14,8 +14,10 @@ import pytest
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
 
-@pytest.mark.skipif(shot.find_chromium() is None,
-                    reason="chromium not installed (.ci/run installs it: apt-get install -y chromium)")
+@pytest.mark.skipif(
+    shot.find_chromium() is None,
+    reason="chromium not installed (.ci/run installs it: apt-get install -y chromium)",
+)
 def test_web_viewer_shows_the_voxels(tmp_path: Path) -> None:
     proc, url = shot.start_demo_server(tmp_path)
     try:

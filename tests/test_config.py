@@ -20,7 +20,7 @@ def test_defaults_are_the_seed_paper() -> None:
 def test_file_then_flags_precedence(tmp_path: Path) -> None:
     f = tmp_path / "exp.toml"
     f.write_text(
-        '[map]\ncell_cm = 0.25\nthreshold = 0.8\norigin_cm = [0, 1, 2]\n'
+        "[map]\ncell_cm = 0.25\nthreshold = 0.8\norigin_cm = [0, 1, 2]\n"
         '[session]\ninterval_s = 15\n[fingers]\n1 = "thumb"\n4 = "ring"\n'
     )
     cfg = load_config(f, overrides={"threshold": 0.75, "origin_cm": "5,6,7", "sigma_cm": None})

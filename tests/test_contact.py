@@ -50,9 +50,11 @@ def test_gating_drops_the_reach(seed: int, contact: str) -> None:
     assert len(gated.fingers) == len(batch)  # every sample is still shown raw
     d_all = occupied_distances(ungated.map_xyz_cm)
     d_gated = occupied_distances(gated.map_xyz_cm)
-    print(f"{contact} seed {seed}: ungated {d_all.size} cells, max {d_all.max():.2f} cm, "
-          f"{int(np.sum(d_all > NEAR_CM))} beyond {NEAR_CM} cm; gated {d_gated.size} cells, "
-          f"max {d_gated.max():.2f} cm")
+    print(
+        f"{contact} seed {seed}: ungated {d_all.size} cells, max {d_all.max():.2f} cm, "
+        f"{int(np.sum(d_all > NEAR_CM))} beyond {NEAR_CM} cm; gated {d_gated.size} cells, "
+        f"max {d_gated.max():.2f} cm"
+    )
     # without gating the reach leaves cells far from the object; with it none lies far
     assert d_all.max() > 3.0
     assert d_gated.max() <= NEAR_CM
@@ -74,7 +76,8 @@ def test_without_gating_the_contact_columns_are_ignored() -> None:
 
 
 def test_records_without_the_contact_item_are_not_mapped_and_said_so(
-        caplog: pytest.LogCaptureFixture) -> None:
+    caplog: pytest.LogCaptureFixture,
+) -> None:
     t, st, xyz = hand.sample(OBJ, 5.0, 15.0, seed=3)
     bare = SampleBatch.from_arrays(t, st, xyz)  # stylus and sync absent (-1)
     pre = SamplePreprocessor(CFG.replace(contact="sync"))
@@ -91,8 +94,9 @@ def test_flagged_records_are_counted_before_gating() -> None:
     batch, touching = session(5, 10.0)
     flags = np.zeros(len(batch), dtype=np.uint8)
     flags[::10] = ord("a")
-    flagged = SampleBatch.from_arrays(batch.t_s, batch.station, batch.xyz_cm, flags=flags,
-                                      stylus=batch.stylus)
+    flagged = SampleBatch.from_arrays(
+        batch.t_s, batch.station, batch.xyz_cm, flags=flags, stylus=batch.stylus
+    )
     p = SamplePreprocessor(CFG.replace(contact="stylus")).process(flagged)
     is_flagged = flags != 0
     assert p.dropped["flagged"] == int(is_flagged.sum())

@@ -35,11 +35,19 @@ class FakeLiberty:
     """Just enough of the protocol page: power-up ASCII/inches, list 2,4,1, ^V, ^U0, bare-CR error,
     set commands answered by silence, `P` (no CR) polls, `C` streaming, `P` stops it."""
 
-    def __init__(self, *, detected: tuple[int, ...] = (1, 2, 3), whoami: str = WHOAMI,
-                 skip_frames: frozenset[int] = frozenset(), flags: dict[int, int] | None = None,
-                 drop_after_polls: int | None = None, ascii_whoami_header: bool = True,
-                 banner_after_polls: int | None = None, frame_step: int = 1,
-                 star_ok: bool = True) -> None:
+    def __init__(
+        self,
+        *,
+        detected: tuple[int, ...] = (1, 2, 3),
+        whoami: str = WHOAMI,
+        skip_frames: frozenset[int] = frozenset(),
+        flags: dict[int, int] | None = None,
+        drop_after_polls: int | None = None,
+        ascii_whoami_header: bool = True,
+        banner_after_polls: int | None = None,
+        frame_step: int = 1,
+        star_ok: bool = True,
+    ) -> None:
         self.frame_step = frame_step
         self.star_ok = star_ok  # False: a unit whose firmware rejects `*` as a station
         self.detected = detected
@@ -93,28 +101,45 @@ class FakeLiberty:
         if not self.binary:
             line = f"{st:02d}{chr(err) if err else ' '} "
             for i in self.items:
-                line += {2: "".join(f"{v:8.3f} " for v in pos), 4: "   0.000    0.000    0.000 ",
-                         1: "\r\n", 8: f"{ts} ", 9: f"{f} ", 11: "0 "}.get(i, "")
+                line += {
+                    2: "".join(f"{v:8.3f} " for v in pos),
+                    4: "   0.000    0.000    0.000 ",
+                    1: "\r\n",
+                    8: f"{ts} ",
+                    9: f"{f} ",
+                    11: "0 ",
+                }.get(i, "")
             return line.encode()
         body = b""
         for i in self.items:
-            body += {2: struct.pack("<3f", *pos), 4: struct.pack("<3f", 0, 0, 0), 1: b"\r\n",
-                     7: struct.pack("<4f", 1, 0, 0, 0), 8: struct.pack("<I", ts),
-                     9: struct.pack("<I", f), 11: struct.pack("<i", 0), 10: struct.pack("<i", 0),
-                     12: struct.pack("<i", 0), 0: b" "}[i]
+            body += {
+                2: struct.pack("<3f", *pos),
+                4: struct.pack("<3f", 0, 0, 0),
+                1: b"\r\n",
+                7: struct.pack("<4f", 1, 0, 0, 0),
+                8: struct.pack("<I", ts),
+                9: struct.pack("<I", f),
+                11: struct.pack("<i", 0),
+                10: struct.pack("<i", 0),
+                12: struct.pack("<i", 0),
+                0: b" ",
+            }[i]
         return b"LY" + bytes([st]) + cmd + bytes([err, 0]) + struct.pack("<h", len(body)) + body
 
     def _cycle(self, cmd: bytes) -> bytes:
         self.binary_cycles += self.binary and self.frame not in self.skip_frames
-        out = b"" if self.frame in self.skip_frames else b"".join(
-            self._record(s, cmd) for s in sorted(self.active))
+        out = (
+            b""
+            if self.frame in self.skip_frames
+            else b"".join(self._record(s, cmd) for s in sorted(self.active))
+        )
         self.frame += self.frame_step
         return out
 
     def _reply(self, cmd: int, body: bytes, err: int = 0, ascii_letter: str = "") -> bytes:
         if self.binary:
             return b"LY\x00" + bytes([cmd, err, 0]) + struct.pack("<h", len(body)) + body
-        return (f"00{ascii_letter} " .encode() if ascii_letter else b"") + body
+        return (f"00{ascii_letter} ".encode() if ascii_letter else b"") + body
 
     def _execute(self, line: bytes) -> bytes:
         self.commands.append(line)
@@ -127,8 +152,7 @@ class FakeLiberty:
             return self._reply(0x16, self.whoami.encode(), ascii_letter="v ")
         if head == b"\x15":
             if args == "0":
-                bits = sum(1 << (15 + s) for s in self.detected) | sum(
-                    1 << (s - 1) for s in self.active)
+                bits = sum(1 << (15 + s) for s in self.detected) | sum(1 << (s - 1) for s in self.active)
                 return self._reply(0x15, struct.pack("<I", bits), ascii_letter="u ")
             st, on = (int(a) for a in args.split(","))
             if st not in self.detected:
@@ -199,7 +223,7 @@ class FakeLiberty:
                 cr = pending.find(b"\r")
                 if cr < 0:
                     break
-                line, pending = pending[:cr], pending[cr + 1:]
+                line, pending = pending[:cr], pending[cr + 1 :]
                 out = self._execute(line)
                 if out:
                     self._send(conn, out)
@@ -235,6 +259,7 @@ def read_n(driver: LibertyDriver, n: int, timeout_s: float = 5.0) -> SampleBatch
 
 # --------------------------------------------------------------------------- pure parts
 
+
 def test_link_budget_matches_the_page() -> None:
     assert link_budget([2], 3, 240, 115200).bytes_per_s == 14400
     assert not link_budget([2], 3, 240, 115200).fits
@@ -264,15 +289,23 @@ def test_refuses_what_the_link_cannot_carry() -> None:
     d = LibertyDriver("/dev/ttyUSB0", continuous_hz=120)
     assert d.items == (2, 8, 9, 1) and d.budget.bytes_per_s == 10800
     # 2,7,8,9,1 (46 B) needs 22,080 B/s for 4 stations at 120 Hz; 2,7,9,1 (42 B) 20,160 B/s
-    d = LibertyDriver("/dev/ttyUSB0", continuous_hz=120, orientation=True, baud=210000,
-                      stations=(1, 2, 3, 4))
+    d = LibertyDriver("/dev/ttyUSB0", continuous_hz=120, orientation=True, baud=210000, stations=(1, 2, 3, 4))
     assert d.items == (2, 7, 9, 1) and d.budget.bytes_per_s == 4 * 120 * 42
 
 
-@pytest.mark.parametrize("kwargs", [
-    {"stations": (0,)}, {"stations": (17,)}, {"continuous_hz": 100}, {"rate_hz": 0.0},
-    {"contact": "touch"}, {"hemisphere": (0, 0)}, {"baud": 0}, {"rate_hz": "15"},
-])
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"stations": (0,)},
+        {"stations": (17,)},
+        {"continuous_hz": 100},
+        {"rate_hz": 0.0},
+        {"contact": "touch"},
+        {"hemisphere": (0, 0)},
+        {"baud": 0},
+        {"rate_hz": "15"},
+    ],
+)
 def test_rejects_bad_configuration(kwargs: dict[str, object]) -> None:
     with pytest.raises(ConfigurationError):
         LibertyDriver("socket://127.0.0.1:1", **kwargs)  # type: ignore[arg-type]
@@ -280,25 +313,25 @@ def test_rejects_bad_configuration(kwargs: dict[str, object]) -> None:
 
 # --------------------------------------------------------------------------- against the fake
 
+
 def test_setup_sequence_and_polling(fake: FakeLiberty) -> None:
     raw: list[bytes] = []
     with LibertyDriver(fake.url, raw_sink=raw.append, rate_hz=30.0, **FAST) as d:
         assert d.identity.startswith("Polhemus LIBERTY")
         batch = read_n(d, 30)
         events = d.events()
-    setup = fake.commands[:fake.commands.index(b"Q0") + 1]
-    assert setup == [b"P", b"", b"\x16", b"F1", b"U1", b"O*,2,8,9,11,1", b"H*,0,0,-1", b"\x150",
-                     b"Q0"]
+    setup = fake.commands[: fake.commands.index(b"Q0") + 1]
+    assert setup == [b"P", b"", b"\x16", b"F1", b"U1", b"O*,2,8,9,11,1", b"H*,0,0,-1", b"\x150", b"Q0"]
     assert fake.commands[len(setup)] == b"P"  # then polls
     assert set(batch.station.tolist()) == {1, 2, 3}
     # centimetres (U1 honoured) and the fake's positions: x = 10 + station + 0.01 * frame
-    np.testing.assert_allclose(batch.xyz_cm[:, 0], 10 + batch.station + 0.01 * batch.frame,
-                               atol=1e-5)
+    np.testing.assert_allclose(batch.xyz_cm[:, 0], 10 + batch.station + 0.01 * batch.frame, atol=1e-5)
     np.testing.assert_allclose(batch.xyz_cm[:, 2], -20 + 0.5 * batch.station, atol=1e-5)
     # device time from the timestamp item, relative to the first record
     first_frame = batch.frame[0]
-    np.testing.assert_allclose(batch.t_s, ((batch.frame * 1000 // 240) - (
-        first_frame * 1000 // 240)) / 1000.0)
+    np.testing.assert_allclose(
+        batch.t_s, ((batch.frame * 1000 // 240) - (first_frame * 1000 // 240)) / 1000.0
+    )
     assert np.all(batch.flags == 0) and np.all(batch.distortion == 0)
     kinds = [e.kind for e in events]
     assert "identity" in kinds and "configured" in kinds
@@ -330,8 +363,7 @@ def test_ascii_whoami_without_header() -> None:
     unit = FakeLiberty(ascii_whoami_header=False)
     try:
         with LibertyDriver(unit.url, **FAST) as d:
-            assert d.identity.splitlines() == ["Polhemus LIBERTY 8-station system",
-                                               "Firmware 1.2.3"]
+            assert d.identity.splitlines() == ["Polhemus LIBERTY 8-station system", "Firmware 1.2.3"]
     finally:
         unit.close()
 
@@ -416,8 +448,7 @@ def test_link_loss_raises_link_error() -> None:
 def test_unit_restart_raises_link_error() -> None:
     unit = FakeLiberty(banner_after_polls=3)
     try:
-        with LibertyDriver(unit.url, rate_hz=50.0, **FAST) as d, pytest.raises(
-                LinkError, match="restarted"):
+        with LibertyDriver(unit.url, rate_hz=50.0, **FAST) as d, pytest.raises(LinkError, match="restarted"):
             for _ in range(200):
                 d.read(0.2)
     finally:
@@ -444,8 +475,10 @@ virtual_server = pytest.importorskip("devices.virtual.server")
 
 
 def test_against_virtual_liberty_over_tcp() -> None:
-    with virtual_server.VirtualLibertyServer() as srv, LibertyDriver(
-            srv.url, settle_s=0.1, command_gap_s=0.01) as d:
+    with (
+        virtual_server.VirtualLibertyServer() as srv,
+        LibertyDriver(srv.url, settle_s=0.1, command_gap_s=0.01) as d,
+    ):
         assert "LIBERTY" in d.identity
         batch = read_n(d, 30)
         assert set(batch.station.tolist()) == {1, 2, 3}
@@ -455,8 +488,9 @@ def test_against_virtual_liberty_over_tcp() -> None:
 
 
 def test_against_virtual_liberty_continuous_over_virtual_url() -> None:
-    with LibertyDriver("virtual://bottle?speed=1&seed=1", continuous_hz=240, settle_s=0.1,
-                       command_gap_s=0.01) as d:
+    with LibertyDriver(
+        "virtual://bottle?speed=1&seed=1", continuous_hz=240, settle_s=0.1, command_gap_s=0.01
+    ) as d:
         batch = read_n(d, 3 * 120)
         assert d.missed_frames == 0
         for st in (1, 2, 3):
@@ -494,9 +528,17 @@ def test_virtual_record_encoder_agrees_with_our_decoder(binary: bool) -> None:
     from devices.protocol import LibertyDecoder, LibertyRecord
     from devices.virtual import device
 
-    v = device._ItemValues(position=(16.082, -0.387, 0.713), euler=(3.051, 1.126, -0.674),
-                           quat=(0.5, -0.5, 0.25, -0.75), dircos=(1, 0, 0, 0, 1, 0, 0, 0, 1),
-                           timestamp_ms=1234, frame=99, stylus=1, distortion=2, sync=0)
+    v = device._ItemValues(
+        position=(16.082, -0.387, 0.713),
+        euler=(3.051, 1.126, -0.674),
+        quat=(0.5, -0.5, 0.25, -0.75),
+        dircos=(1, 0, 0, 0, 1, 0, 0, 0, 1),
+        timestamp_ms=1234,
+        frame=99,
+        stylus=1,
+        distortion=2,
+        sync=0,
+    )
     items = [2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 0, 1]
     data = device.encode_record(2, ord("P"), ord("u"), items, v, binary) * 2
     out = LibertyDecoder(items, "binary" if binary else "ascii").feed(data)

@@ -19,10 +19,23 @@ from rerun.chunk import RrdReader
 ROOT = Path(__file__).resolve().parents[1]
 
 ISSUE4_PATHS = {
-    "/world", "/world/workspace", "/world/fingers/thumb", "/world/fingers/index",
-    "/world/fingers/middle", "/world/map/occupied", "/world/centroid", "/world/centroid_path",
-    "/object", "/object/occupied", "/object/shell", "/plots/occupied_cells", "/plots/samples",
-    "/plots/centroid/x", "/plots/centroid/y", "/plots/centroid/z", "/log",
+    "/world",
+    "/world/workspace",
+    "/world/fingers/thumb",
+    "/world/fingers/index",
+    "/world/fingers/middle",
+    "/world/map/occupied",
+    "/world/centroid",
+    "/world/centroid_path",
+    "/object",
+    "/object/occupied",
+    "/object/shell",
+    "/plots/occupied_cells",
+    "/plots/samples",
+    "/plots/centroid/x",
+    "/plots/centroid/y",
+    "/plots/centroid/z",
+    "/log",
 }
 
 pytestmark = pytest.mark.slow
@@ -32,8 +45,15 @@ def graspmap(*argv: str, cwd: Path, timeout_s: float = 120.0) -> subprocess.Comp
     """Run `python -m app ARGV` headless (no DISPLAY) and return the finished process."""
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
     env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
-    return subprocess.run([sys.executable, "-m", "app", *argv], cwd=cwd, env=env,
-                          capture_output=True, text=True, timeout=timeout_s, check=False)
+    return subprocess.run(
+        [sys.executable, "-m", "app", *argv],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout_s,
+        check=False,
+    )
 
 
 def _summary_int(stdout: str, key: str) -> int:
@@ -67,8 +87,21 @@ def _last_row(chunks: list, timeline: str, column: str) -> list:
 
 def test_demo_headless_to_rrd_and_export(tmp_path: Path) -> None:
     rrd, npz = tmp_path / "out.rrd", tmp_path / "map.npz"
-    p = graspmap("demo", "--seconds", "20", "--speed", "10", "--save", str(rrd), "--export",
-                 str(npz), "--record", str(tmp_path / "session"), "--no-progress", cwd=tmp_path)
+    p = graspmap(
+        "demo",
+        "--seconds",
+        "20",
+        "--speed",
+        "10",
+        "--save",
+        str(rrd),
+        "--export",
+        str(npz),
+        "--record",
+        str(tmp_path / "session"),
+        "--no-progress",
+        cwd=tmp_path,
+    )
     assert p.returncode == 0, p.stderr
     updates = _summary_int(p.stdout, "updates")
     chunks = _read(rrd)
@@ -114,16 +147,46 @@ def live_session(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, 
     tmp = tmp_path_factory.mktemp("live")
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
     sim = subprocess.Popen(
-        [sys.executable, "-m", "app", "simulate", "--listen", "127.0.0.1:0", "--speed", "4",
-         "--faults", "garbage=0.02,gaps=0.02,flags=0.02"],
-        cwd=tmp, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        [
+            sys.executable,
+            "-m",
+            "app",
+            "simulate",
+            "--listen",
+            "127.0.0.1:0",
+            "--speed",
+            "4",
+            "--faults",
+            "garbage=0.02,gaps=0.02,flags=0.02",
+        ],
+        cwd=tmp,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert sim.stdout is not None
         url = sim.stdout.readline().strip()
         assert url.startswith("socket://"), sim.stderr.read() if sim.poll() is not None else url
-        p = graspmap("live", "--port", url, "--continuous", "120", "--seconds", "8", "--headless",
-                     "--save", str(tmp / "live.rrd"), "--record", str(tmp / "session"),
-                     "--export", str(tmp / "live.npz"), "--no-progress", cwd=tmp)
+        p = graspmap(
+            "live",
+            "--port",
+            url,
+            "--continuous",
+            "120",
+            "--seconds",
+            "8",
+            "--headless",
+            "--save",
+            str(tmp / "live.rrd"),
+            "--record",
+            str(tmp / "session"),
+            "--export",
+            str(tmp / "live.npz"),
+            "--no-progress",
+            cwd=tmp,
+        )
     finally:
         sim.send_signal(signal.SIGINT)
         try:
@@ -139,8 +202,7 @@ def test_live_against_simulate_with_faults(live_session: tuple[Path, Path, str])
     assert _summary_int(stdout, "occupied cells") > 0
     chunks = _read(tmp / "live.rrd")
     assert set(chunks) >= ISSUE4_PATHS
-    texts = [t[0] for ch in chunks["/log"] for t in ch.to_record_batch().column("TextLog:text")
-             .to_pylist()]
+    texts = [t[0] for ch in chunks["/log"] for t in ch.to_record_batch().column("TextLog:text").to_pylist()]
     kinds = {m.group(1) for t in texts if (m := re.match(r"\[(\w+)\]", t))}
     assert {"connected", "identity"} <= kinds
     # every injected fault was seen and reported (2 % rates over ~2900 records)
@@ -150,11 +212,19 @@ def test_live_against_simulate_with_faults(live_session: tuple[Path, Path, str])
     assert (session / "session.toml").exists()
 
 
-def test_live_session_replayed_at_max_speed_is_bit_identical(
-        live_session: tuple[Path, Path, str]) -> None:
+def test_live_session_replayed_at_max_speed_is_bit_identical(live_session: tuple[Path, Path, str]) -> None:
     tmp, session, _ = live_session
-    p = graspmap("replay", str(session), "--speed", "max", "--headless", "--export",
-                 str(tmp / "replay.npz"), "--no-progress", cwd=tmp)
+    p = graspmap(
+        "replay",
+        str(session),
+        "--speed",
+        "max",
+        "--headless",
+        "--export",
+        str(tmp / "replay.npz"),
+        "--no-progress",
+        cwd=tmp,
+    )
     assert p.returncode == 0, p.stderr
     live, replay = np.load(tmp / "live.npz"), np.load(tmp / "replay.npz")
     assert live["occupied_count"] > 0
@@ -177,16 +247,31 @@ def test_view_without_display_explains_and_serves_with_serve(tmp_path: Path) -> 
 
     ap = argparse.ArgumentParser()
     add_sink_args(ap)
-    with open_output(ap.parse_args(["--save", str(rrd)]), make_blueprint(ExperimentConfig()),
-                     None) as out:
+    with open_output(ap.parse_args(["--save", str(rrd)]), make_blueprint(ExperimentConfig()), None) as out:
         RerunStreamer(ExperimentConfig(), out.rec).log_static()
     p = graspmap("view", str(rrd), cwd=tmp_path)
     assert p.returncode == 2 and "--serve" in p.stderr
     web = _free_port()
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
-    proc = subprocess.Popen([sys.executable, "-m", "app", "view", str(rrd), "--serve",
-                             "--grpc-port", "0", "--web-port", str(web)], cwd=tmp_path, env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "app",
+            "view",
+            str(rrd),
+            "--serve",
+            "--grpc-port",
+            "0",
+            "--web-port",
+            str(web),
+        ],
+        cwd=tmp_path,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert proc.stderr is not None
         assert f"http://127.0.0.1:{web}/?url=" in proc.stderr.readline()
@@ -223,17 +308,39 @@ def test_connect_streams_to_a_running_server(tmp_path: Path) -> None:
     csv = _write_csv(tmp_path / "samples.csv", seconds=4.0)
     port = _free_port()
     got = tmp_path / "received.rrd"
-    server = subprocess.Popen([sys.executable, "-m", "rerun_cli", "--serve-grpc", "--bind",
-                               "127.0.0.1", "--port", str(port), "--save", str(got)],
-                              cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                              text=True)
+    server = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "rerun_cli",
+            "--serve-grpc",
+            "--bind",
+            "127.0.0.1",
+            "--port",
+            str(port),
+            "--save",
+            str(got),
+        ],
+        cwd=tmp_path,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert server.stderr is not None
         for line in server.stderr:  # wait until it listens
             if "Listening for gRPC" in line:
                 break
-        p = graspmap("replay", str(csv), "--speed", "max", "--connect",
-                     f"rerun+http://127.0.0.1:{port}/proxy", "--no-progress", cwd=tmp_path)
+        p = graspmap(
+            "replay",
+            str(csv),
+            "--speed",
+            "max",
+            "--connect",
+            f"rerun+http://127.0.0.1:{port}/proxy",
+            "--no-progress",
+            cwd=tmp_path,
+        )
         assert p.returncode == 0, p.stderr
     finally:
         server.send_signal(signal.SIGINT)
@@ -258,11 +365,34 @@ def _chamfer_and_gap(a: np.lib.npyio.NpzFile, b: np.lib.npyio.NpzFile) -> tuple[
 def moving_pair(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """`graspmap demo --seed 3 --contact` with and without `--moving` (decay model, 240 Hz, 45 s)."""
     tmp = tmp_path_factory.mktemp("moving")
-    common = ("--seed", "3", "--continuous", "240", "--speed", "20", "--seconds", "45", "--contact",
-              "--sensor-model", "decay", "--headless", "--no-progress")
+    common = (
+        "--seed",
+        "3",
+        "--continuous",
+        "240",
+        "--speed",
+        "20",
+        "--seconds",
+        "45",
+        "--contact",
+        "--sensor-model",
+        "decay",
+        "--headless",
+        "--no-progress",
+    )
     for name, extra in (("fixed", ()), ("moving", ("--moving",))):
-        p = graspmap("demo", *common, *extra, "--save", str(tmp / f"{name}.rrd"),
-                     "--export", str(tmp / f"{name}.npz"), "--record", str(tmp / name), cwd=tmp)
+        p = graspmap(
+            "demo",
+            *common,
+            *extra,
+            "--save",
+            str(tmp / f"{name}.rrd"),
+            "--export",
+            str(tmp / f"{name}.npz"),
+            "--record",
+            str(tmp / name),
+            cwd=tmp,
+        )
         assert p.returncode == 0, p.stdout + p.stderr
         assert re.search(r"dropped \{'no_contact': [1-9]", p.stdout), p.stdout  # the reach
     return tmp
@@ -273,15 +403,23 @@ def test_demo_moving_maps_where_the_fixed_demo_does(moving_pair: Path) -> None:
     fixed, moving = np.load(tmp / "fixed.npz"), np.load(tmp / "moving.npz")
     cell = float(fixed["cell_cm"])
     ch, gap = _chamfer_and_gap(fixed, moving)
-    print(f"decay: Chamfer {ch:.3f} cm, centroid gap {gap:.3f} cm, cells "
-          f"{int(fixed['occupied_count'])}/{int(moving['occupied_count'])}")
+    print(
+        f"decay: Chamfer {ch:.3f} cm, centroid gap {gap:.3f} cm, cells "
+        f"{int(fixed['occupied_count'])}/{int(moving['occupied_count'])}"
+    )
     # as tests/test_object_frame.py: both criteria on the decay map (the paper model's own noise
     # floor puts its centroid gap near half a cell even between two fixed runs)
     assert ch < cell and gap < cell
     # the object really moved in the .rrd: world/object_pose slides by centimetres
     chunks = _read(tmp / "moving.rrd")
-    trans = np.array([r[0] for ch_ in chunks["/world/object_pose"] if not ch_.is_static
-                      for r in ch_.to_record_batch().column("Transform3D:translation").to_pylist()])
+    trans = np.array(
+        [
+            r[0]
+            for ch_ in chunks["/world/object_pose"]
+            if not ch_.is_static
+            for r in ch_.to_record_batch().column("Transform3D:translation").to_pylist()
+        ]
+    )
     assert len(trans) > 100
     assert np.linalg.norm(trans - trans[0], axis=1).max() > 2.0
     assert "/world/object_pose" not in _read(tmp / "fixed.rrd")
@@ -292,8 +430,19 @@ def test_replays_honour_the_recorded_reference_station(moving_pair: Path) -> Non
     and contact; a --config without the reference station gives the uncorrected, smeared map."""
     tmp = moving_pair
     for name in ("fixed", "moving"):
-        p = graspmap("replay", str(tmp / name), "--speed", "max", "--headless", "--no-progress",
-                     "--sensor-model", "paper", "--export", str(tmp / f"{name}-paper.npz"), cwd=tmp)
+        p = graspmap(
+            "replay",
+            str(tmp / name),
+            "--speed",
+            "max",
+            "--headless",
+            "--no-progress",
+            "--sensor-model",
+            "paper",
+            "--export",
+            str(tmp / f"{name}-paper.npz"),
+            cwd=tmp,
+        )
         assert p.returncode == 0, p.stdout + p.stderr
     fixed, moving = np.load(tmp / "fixed-paper.npz"), np.load(tmp / "moving-paper.npz")
     cell = float(fixed["cell_cm"])
@@ -301,9 +450,19 @@ def test_replays_honour_the_recorded_reference_station(moving_pair: Path) -> Non
     print(f"paper: Chamfer {ch:.3f} cm, centroid gap {gap:.3f} cm")
     assert ch < cell
     (tmp / "no-reference.toml").write_text('contact = "stylus"\nsensor_model = "decay"\n')
-    p = graspmap("replay", str(tmp / "moving"), "--speed", "max", "--headless", "--no-progress",
-                 "--config", str(tmp / "no-reference.toml"), "--export", str(tmp / "raw.npz"),
-                 cwd=tmp)
+    p = graspmap(
+        "replay",
+        str(tmp / "moving"),
+        "--speed",
+        "max",
+        "--headless",
+        "--no-progress",
+        "--config",
+        str(tmp / "no-reference.toml"),
+        "--export",
+        str(tmp / "raw.npz"),
+        cwd=tmp,
+    )
     assert p.returncode == 0, p.stdout + p.stderr
     ch_raw, gap_raw = _chamfer_and_gap(np.load(tmp / "fixed.npz"), np.load(tmp / "raw.npz"))
     print(f"uncorrected (decay): Chamfer {ch_raw:.3f} cm, centroid gap {gap_raw:.3f} cm")

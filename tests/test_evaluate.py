@@ -13,14 +13,23 @@ from app.evaluate import Case, aggregate, format_table, run_case, sweep_cases, s
 
 
 def test_small_evaluate_prints_the_table(capsys: pytest.CaptureFixture[str]) -> None:
-    rc = main(["evaluate", "--objects", "mug", "--models", "paper,hit", "--seconds", "20",
-               "--no-progress"])
+    rc = main(["evaluate", "--objects", "mug", "--models", "paper,hit", "--seconds", "20", "--no-progress"])
     out = capsys.readouterr().out
     assert rc == 0
     lines = out.splitlines()
     head = next(ln for ln in lines if ln.startswith("| object"))
-    for col in ("Chamfer cm", "F@0.5", "F@1", "precision", "coverage", "centroid cm",
-                "extent error cm", "worst abs extent error cm", "occupied", "removed"):
+    for col in (
+        "Chamfer cm",
+        "F@0.5",
+        "F@1",
+        "precision",
+        "coverage",
+        "centroid cm",
+        "extent error cm",
+        "worst abs extent error cm",
+        "occupied",
+        "removed",
+    ):
         assert col in head
     rows = [ln for ln in lines if ln.startswith("| mug |")]
     assert [r.split("|")[2].strip() for r in rows] == ["paper", "hit"]
@@ -32,8 +41,9 @@ def test_small_evaluate_prints_the_table(capsys: pytest.CaptureFixture[str]) -> 
 
 
 def test_evaluate_json(capsys: pytest.CaptureFixture[str]) -> None:
-    rc = main(["evaluate", "--objects", "sphere", "--models", "decay", "--seconds", "15",
-               "--json", "--no-progress"])
+    rc = main(
+        ["evaluate", "--objects", "sphere", "--models", "decay", "--seconds", "15", "--json", "--no-progress"]
+    )
     doc = json.loads(capsys.readouterr().out)
     assert rc == 0
     assert doc["settings"]["seconds"] == 15.0

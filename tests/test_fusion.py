@@ -66,8 +66,9 @@ def test_fingers_fused_equal_the_seed_single_global_map() -> None:
 @settings(max_examples=25, deadline=None)
 @given(st.permutations(list(range(6))), st.integers(0, 2**16))
 def test_fusion_is_order_independent(order: list[int], seed: int) -> None:
-    chunks = [("a", _points(seed + i, 200)) for i in range(3)] + \
-             [("v", _points(seed + 10 + i, 200)) for i in range(3)]
+    chunks = [("a", _points(seed + i, 200)) for i in range(3)] + [
+        ("v", _points(seed + 10 + i, 200)) for i in range(3)
+    ]
     models = {"a": PaperModel(0.2), "v": DecayModel(0.3, 0.7)}
     ref = FusedMap(SPEC, 0.7, models)
     for name, p in chunks:
@@ -77,8 +78,11 @@ def test_fusion_is_order_independent(order: list[int], seed: int) -> None:
         fm.update(*chunks[i])
     np.testing.assert_array_equal(fm.fused().logodds_q, ref.fused().logodds_q)
     assert fm.fused().occupied_count == ref.fused().occupied_count
-    assert (fm.fused().m100, fm.fused().m010, fm.fused().m001) == \
-        (ref.fused().m100, ref.fused().m010, ref.fused().m001)
+    assert (fm.fused().m100, fm.fused().m010, fm.fused().m001) == (
+        ref.fused().m100,
+        ref.fused().m010,
+        ref.fused().m001,
+    )
     # the incremental fused map equals the sum of the local maps
     np.testing.assert_array_equal(fm.recompute().logodds_q, fm.fused().logodds_q)
 
@@ -88,15 +92,14 @@ def test_clamped_source_contributes_what_its_local_map_kept() -> None:
     fm = FusedMap(SPEC, 0.7, {"hit": HitModel(0.7), "paper": PaperModel(0.2)})
     fm.update("hit", p[: len(p) // 2])
     fm.update("paper", p)
-    fm.update("hit", p[len(p) // 2:])
+    fm.update("hit", p[len(p) // 2 :])
     assert fm.local("hit").logodds_q.max() == HitModel(0.7).clamp_q[1]
     np.testing.assert_array_equal(fm.recompute().logodds_q, fm.fused().logodds_q)
 
 
 def test_general_prior_is_subtracted_once_per_extra_source() -> None:
     prior = 0.3
-    fm = FusedMap(SPEC, 0.7, {"a": PaperModel(0.2), "b": PaperModel(0.2), "c": DecayModel()},
-                  prior=prior)
+    fm = FusedMap(SPEC, 0.7, {"a": PaperModel(0.2), "b": PaperModel(0.2), "c": DecayModel()}, prior=prior)
     l0 = int(to_q(logit(prior)))
     # no evidence: the fused map is the prior, not three priors
     assert int(fm.fused().logodds_q.min()) == l0 == int(fm.fused().logodds_q.max())
@@ -133,6 +136,7 @@ def test_update_counts_outside_and_nonfinite() -> None:
 
 # ----------------------------------------------------------------------------- touch + vision coverage
 
+
 def _coverage(cells_ws: np.ndarray, surface: np.ndarray, tol_cm: float) -> float:
     if cells_ws.shape[0] == 0:
         return 0.0
@@ -161,8 +165,10 @@ def test_touch_plus_a_cloud_of_the_top_covers_more_than_either() -> None:
     cov_fused = _coverage(fm.fused().occupied_centres_ws_cm(), truth, tol)
     top = truth[:, 2] < -15.0
     cov_touch_top = _coverage(touch.fused().occupied_centres_ws_cm(), truth[top], tol)
-    print(f"coverage within {tol} cm: touch {cov_touch:.3f} (top half {cov_touch_top:.3f}), "
-          f"vision {cov_vision:.3f}, fused {cov_fused:.3f}")
+    print(
+        f"coverage within {tol} cm: touch {cov_touch:.3f} (top half {cov_touch_top:.3f}), "
+        f"vision {cov_vision:.3f}, fused {cov_fused:.3f}"
+    )
     assert cov_fused > cov_touch
     assert cov_fused > cov_vision
     # the gain is real, not rounding: the cloud adds at least a tenth of the surface
@@ -170,6 +176,7 @@ def test_touch_plus_a_cloud_of_the_top_covers_more_than_either() -> None:
 
 
 # ----------------------------------------------------------------------------- fusion_cli helpers
+
 
 def test_load_vision_cloud_applies_the_camera_transform(tmp_path: Path) -> None:
     from app.fusion_cli import build_fused_map, load_vision_cloud, tracker_from_camera
@@ -205,5 +212,6 @@ def test_a_non_rigid_camera_transform_is_a_config_error() -> None:
     with pytest.raises(ConfigError, match="tracker_from_camera"):
         tracker_from_camera(CFG.replace(tracker_from_camera=tuple(m.ravel())))
     with pytest.raises(ConfigError, match="at most one"):
-        CFG.replace(tracker_from_camera=tuple(np.eye(4).ravel()),
-                    camera_from_tracker=tuple(np.eye(4).ravel()))
+        CFG.replace(
+            tracker_from_camera=tuple(np.eye(4).ravel()), camera_from_tracker=tuple(np.eye(4).ravel())
+        )

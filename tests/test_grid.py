@@ -32,8 +32,9 @@ def recomputed(m: ProbabilisticMap) -> tuple[np.ndarray, tuple[int, int, int, in
 def test_grid_spec_cells_and_boundaries() -> None:
     spec = GridSpec(ORIGIN)
     assert spec.n == 70 and spec.shape == (70, 70, 70)
-    p_ws = np.array([[0.0, 0.0, 0.0], [34.99, 0.25, 17.5], [35.0, 1.0, 1.0], [-1e-9, 1.0, 1.0],
-                     [np.nan, 1.0, 1.0]])
+    p_ws = np.array(
+        [[0.0, 0.0, 0.0], [34.99, 0.25, 17.5], [35.0, 1.0, 1.0], [-1e-9, 1.0, 1.0], [np.nan, 1.0, 1.0]]
+    )
     ijk, inside = spec.cell_index(p_ws)
     assert inside.tolist() == [True, True, False, False, False]
     assert ijk[0].tolist() == [0, 0, 0]
@@ -45,8 +46,10 @@ def test_grid_spec_cells_and_boundaries() -> None:
     assert spec.unravel(flat).tolist() == [[1, 2, 3], [69, 69, 69]]
 
 
-@pytest.mark.parametrize("kwargs", [dict(side_cm=35.0, cell_cm=0.3), dict(side_cm=-1.0),
-                                    dict(cell_cm=0.0), dict(side_cm=float("nan"))])
+@pytest.mark.parametrize(
+    "kwargs",
+    [dict(side_cm=35.0, cell_cm=0.3), dict(side_cm=-1.0), dict(cell_cm=0.0), dict(side_cm=float("nan"))],
+)
 def test_grid_spec_rejects_bad_sizes(kwargs: dict[str, float]) -> None:
     with pytest.raises(MappingError):
         GridSpec(ORIGIN, **kwargs)
@@ -102,8 +105,18 @@ def test_sample_at_centre_is_clipped_not_locked() -> None:
 def test_outside_and_nonfinite_samples_are_counted_not_mapped() -> None:
     spec = GridSpec(ORIGIN)
     m = ProbabilisticMap(spec, PaperModel(0.2))
-    pts = np.array([[30.0, 0.0, -10.0], [12.4, 0.0, -10.0], [47.5, 0.0, -10.0], [30.0, 0.0, 2.0],
-                    [np.nan, 0.0, 0.0], [np.inf, 0.0, 0.0], [30.0, -np.inf, 0.0], [12.5, -17.5, -33.0]])
+    pts = np.array(
+        [
+            [30.0, 0.0, -10.0],
+            [12.4, 0.0, -10.0],
+            [47.5, 0.0, -10.0],
+            [30.0, 0.0, 2.0],
+            [np.nan, 0.0, 0.0],
+            [np.inf, 0.0, 0.0],
+            [30.0, -np.inf, 0.0],
+            [12.5, -17.5, -33.0],
+        ]
+    )
     stats = m.update(pts)
     assert stats == (2, 3, 3)
     assert (m.samples_used, m.samples_outside, m.samples_nonfinite) == (2, 3, 3)
@@ -175,7 +188,12 @@ def test_vectorised_equals_loop_and_splits_are_bit_identical(
     np.testing.assert_array_equal(a.logodds_q, b.logodds_q)
     assert a.occupied_flat().tolist() == b.occupied_flat().tolist()
     assert (a.m000, a.m100, a.m010, a.m001, a.touched_count) == (
-        b.m000, b.m100, b.m010, b.m001, b.touched_count)
+        b.m000,
+        b.m100,
+        b.m010,
+        b.m001,
+        b.touched_count,
+    )
     np.testing.assert_allclose(a.probability(), plain_loop_eq3(spec, p, 0.2), atol=1e-5)
     occ, moments = recomputed(a)
     assert a.occupied_flat().tolist() == occ.tolist()
@@ -183,22 +201,27 @@ def test_vectorised_equals_loop_and_splits_are_bit_identical(
 
 
 @settings(max_examples=40, deadline=None)
-@given(st.lists(st.tuples(st.integers(0, 511), st.integers(-3 * LOGODDS_SCALE, 3 * LOGODDS_SCALE)),
-                min_size=1, max_size=200), st.integers(1, 50))
-def test_incremental_bookkeeping_matches_recompute(
-    evidence: list[tuple[int, int]], step: int
-) -> None:
+@given(
+    st.lists(
+        st.tuples(st.integers(0, 511), st.integers(-3 * LOGODDS_SCALE, 3 * LOGODDS_SCALE)),
+        min_size=1,
+        max_size=200,
+    ),
+    st.integers(1, 50),
+)
+def test_incremental_bookkeeping_matches_recompute(evidence: list[tuple[int, int]], step: int) -> None:
     m = ProbabilisticMap(small_spec(), PaperModel(0.2))
     idx = np.array([e[0] for e in evidence], dtype=np.int64)
     dq = np.array([e[1] for e in evidence], dtype=np.int64)
     for s in range(0, idx.size, step):
-        m.add_logodds(idx[s:s + step], dq[s:s + step])
+        m.add_logodds(idx[s : s + step], dq[s : s + step])
         occ, moments = recomputed(m)
         assert m.occupied_flat().tolist() == occ.tolist()
         assert (m.m000, m.m100, m.m010, m.m001) == moments
     assert m.touched_count == np.unique(idx).size
-    np.testing.assert_array_equal(m.logodds_q.reshape(-1),
-                                  np.bincount(idx, dq, minlength=512).astype(np.int64))
+    np.testing.assert_array_equal(
+        m.logodds_q.reshape(-1), np.bincount(idx, dq, minlength=512).astype(np.int64)
+    )
 
 
 # ------------------------------------------------------------------ moments and centroid

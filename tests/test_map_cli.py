@@ -19,10 +19,10 @@ ORIGIN = np.array([12.5, -17.5, -33.0])
 CENTRE = np.array([30.0, 0.0, -15.0])  # tracker frame; workspace (17.5, 17.5, 18.0)
 
 
-def write_csv(path: Path, xyz: np.ndarray, station: np.ndarray, t_s: np.ndarray,
-              extra_rows: list[str] | None = None) -> None:
-    rows = [f"{t:.4f},{s},{x:.4f},{y:.4f},{z:.4f}" for t, s, (x, y, z)
-            in zip(t_s, station, xyz, strict=True)]
+def write_csv(
+    path: Path, xyz: np.ndarray, station: np.ndarray, t_s: np.ndarray, extra_rows: list[str] | None = None
+) -> None:
+    rows = [f"{t:.4f},{s},{x:.4f},{y:.4f},{z:.4f}" for t, s, (x, y, z) in zip(t_s, station, xyz, strict=True)]
     path.write_text("time_s,sensor,x_cm,y_cm,z_cm\n" + "\n".join(rows + (extra_rows or [])) + "\n")
 
 
@@ -35,8 +35,13 @@ def sphere_recording(path: Path, n: int = 6000, radius: float = 5.0, seed: int =
     xyz = np.array([[float(f"{v:.4f}") for v in row] for row in xyz])  # what the CSV holds
     station = np.tile([1, 2, 3], n // 3 + 1)[:n]
     t = np.arange(n) / 240.0
-    write_csv(path, xyz, station, t, extra_rows=[f"{t[-1] + 0.01:.4f},4,30,0,-15",
-                                                 f"{t[-1] + 0.02:.4f},1,nan,0,-15"])
+    write_csv(
+        path,
+        xyz,
+        station,
+        t,
+        extra_rows=[f"{t[-1] + 0.01:.4f},4,30,0,-15", f"{t[-1] + 0.02:.4f},1,nan,0,-15"],
+    )
     return xyz
 
 
@@ -44,8 +49,7 @@ def test_map_end_to_end_with_exports(tmp_path: Path, capsys: pytest.CaptureFixtu
     csv = tmp_path / "run.csv"
     xyz = sphere_recording(csv)
     out_npz, out_ply = tmp_path / "map.npz", tmp_path / "cells.ply"
-    assert main(["map", str(csv), "--export", str(out_npz), "--ply", str(out_ply),
-                 "--no-progress"]) == 0
+    assert main(["map", str(csv), "--export", str(out_npz), "--ply", str(out_ply), "--no-progress"]) == 0
     text = capsys.readouterr().out
     assert "samples read: 6002" in text
     assert "used 6000, outside the workspace 0" in text
@@ -57,9 +61,19 @@ def test_map_end_to_end_with_exports(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert f"occupied cells: {direct.occupied_count} " in text
 
     with np.load(out_npz) as z:
-        assert set(z.files) >= {"probability", "origin_cm", "cell_cm", "threshold", "centroid_cm",
-                                "samples_used", "occupied_count", "shell_radius_cm", "theta", "phi",
-                                "centroid_history_cm"}
+        assert set(z.files) >= {
+            "probability",
+            "origin_cm",
+            "cell_cm",
+            "threshold",
+            "centroid_cm",
+            "samples_used",
+            "occupied_count",
+            "shell_radius_cm",
+            "theta",
+            "phi",
+            "centroid_history_cm",
+        }
         assert z["probability"].shape == (70, 70, 70)
         np.testing.assert_allclose(z["probability"], direct.probability())
         np.testing.assert_allclose(z["origin_cm"], ORIGIN)
@@ -89,8 +103,9 @@ def test_map_end_to_end_with_exports(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert "shape: sphere" in text
 
     cloud = read_cloud(out_ply)
-    np.testing.assert_allclose(np.sort(cloud, axis=0),
-                               np.sort(direct.occupied_centres_ws_cm() + ORIGIN, axis=0), atol=1e-4)
+    np.testing.assert_allclose(
+        np.sort(cloud, axis=0), np.sort(direct.occupied_centres_ws_cm() + ORIGIN, axis=0), atol=1e-4
+    )
     assert not list(tmp_path.glob("*.tmp"))
 
 
@@ -100,8 +115,26 @@ def test_flags_override_config_file(tmp_path: Path, capsys: pytest.CaptureFixtur
     cfg = tmp_path / "exp.toml"
     cfg.write_text('[map]\ncell_cm = 1.0\nsensor_model = "decay"\nthreshold = 0.9\n')
     out = tmp_path / "m.npz"
-    assert main(["map", str(csv), "--config", str(cfg), "--sensor-model", "hit", "--threshold",
-                 "0.8", "--origin", "10,-20,-35", "--export", str(out), "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "map",
+                str(csv),
+                "--config",
+                str(cfg),
+                "--sensor-model",
+                "hit",
+                "--threshold",
+                "0.8",
+                "--origin",
+                "10,-20,-35",
+                "--export",
+                str(out),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     assert "model hit, cell 1 cm" in capsys.readouterr().out
     with np.load(out) as z:
         assert z["probability"].shape == (35, 35, 35)
@@ -109,8 +142,9 @@ def test_flags_override_config_file(tmp_path: Path, capsys: pytest.CaptureFixtur
         np.testing.assert_allclose(z["origin_cm"], [10.0, -20.0, -35.0])
 
 
-def test_samples_outside_the_workspace_are_counted(tmp_path: Path,
-                                                   capsys: pytest.CaptureFixture[str]) -> None:
+def test_samples_outside_the_workspace_are_counted(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     csv = tmp_path / "run.csv"
     sphere_recording(csv, n=900)
     assert main(["map", str(csv), "--origin", "25,-5,-20", "--no-progress"]) == 0
@@ -120,11 +154,14 @@ def test_samples_outside_the_workspace_are_counted(tmp_path: Path,
     assert used + outside == 900 and 0 < outside < 900
 
 
-@pytest.mark.parametrize("content", [
-    "time_s,sensor,x_cm,y_cm,z_cm\n0.0,1,30,0,-15\n0.1,1,abc,0,-15\n",
-    "time_s,sensor,x_cm,y_cm\n0.0,1,30,0\n",
-    "",
-])
+@pytest.mark.parametrize(
+    "content",
+    [
+        "time_s,sensor,x_cm,y_cm,z_cm\n0.0,1,30,0,-15\n0.1,1,abc,0,-15\n",
+        "time_s,sensor,x_cm,y_cm\n0.0,1,30,0\n",
+        "",
+    ],
+)
 def test_bad_file_exits_nonzero_with_one_line_and_no_output(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], content: str
 ) -> None:
@@ -138,8 +175,7 @@ def test_bad_file_exits_nonzero_with_one_line_and_no_output(
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.csv"]
 
 
-def test_missing_recording_and_unwritable_export(tmp_path: Path,
-                                                 capsys: pytest.CaptureFixture[str]) -> None:
+def test_missing_recording_and_unwritable_export(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["map", str(tmp_path / "nope.csv"), "--no-progress"]) == 2
     assert "nope.csv" in capsys.readouterr().err
     csv = tmp_path / "run.csv"
@@ -153,8 +189,13 @@ def test_console_process_end_to_end(tmp_path: Path) -> None:
     csv = tmp_path / "run.csv"
     sphere_recording(csv, n=1200)
     out = tmp_path / "m.npz"
-    proc = subprocess.run([sys.executable, "-m", "app", "map", str(csv), "--export", str(out)],
-                          capture_output=True, text=True, cwd=ROOT, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-m", "app", "map", str(csv), "--export", str(out)],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stderr
     assert "samples read: 1202" in proc.stdout
     assert out.is_file()
@@ -234,8 +275,7 @@ def test_progress_shows_only_for_long_jobs() -> None:
     assert loud.getvalue() == "graspmap map: reading  25.0%\n"
 
 
-def test_session_directory_uses_its_saved_config(tmp_path: Path,
-                                                 capsys: pytest.CaptureFixture[str]) -> None:
+def test_session_directory_uses_its_saved_config(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from app.config import config_to_toml, load_config
 
     session = tmp_path / "session-1"
@@ -250,8 +290,9 @@ def test_session_directory_uses_its_saved_config(tmp_path: Path,
         np.testing.assert_allclose(z["origin_cm"], [10.0, -20.0, -35.0])
         assert z["probability"].shape == (35, 35, 35)
     # flags still win over the saved config
-    assert main(["map", str(session), "--origin", "12.5,-17.5,-33", "--export", str(out),
-                 "--no-progress"]) == 0
+    assert (
+        main(["map", str(session), "--origin", "12.5,-17.5,-33", "--export", str(out), "--no-progress"]) == 0
+    )
     with np.load(out) as z:
         np.testing.assert_allclose(z["origin_cm"], ORIGIN)
 

@@ -53,9 +53,16 @@ def test_score_on_a_unit_sphere() -> None:
         return np.linalg.norm(p, axis=1) - 1.0
 
     cells = np.array([[1.2, 0.0, 0.0], [0.0, 2.0, 0.0], [0.0, 0.0, -0.7]])
-    s = score(cells, surface, signed_distance=sdf, centroid_cm=np.array([0.0, 0.3, 0.4]),
-              true_centroid_cm=np.zeros(3), extent_cm=np.array([1.5, 2.5, 2.0]),
-              true_extent_cm=np.array([2.0, 2.0, 2.0]), removed_cells=4)
+    s = score(
+        cells,
+        surface,
+        signed_distance=sdf,
+        centroid_cm=np.array([0.0, 0.3, 0.4]),
+        true_centroid_cm=np.zeros(3),
+        extent_cm=np.array([1.5, 2.5, 2.0]),
+        true_extent_cm=np.array([2.0, 2.0, 2.0]),
+        removed_cells=4,
+    )
     assert s.precision == pytest.approx(2 / 3)  # |sd| = 0.2, 1.0, 0.3
     assert s.centroid_error_cm == pytest.approx(0.5)
     np.testing.assert_allclose(s.extent_error_cm, [0.5, 0.0, -0.5])

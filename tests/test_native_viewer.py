@@ -33,8 +33,11 @@ def test_demo_with_a_display_spawns_and_saves_into_the_session(tmp_path: Path) -
     xvfb = shutil.which("Xvfb")
     assert xvfb is not None, "Xvfb is needed (apt-get install xvfb; .ci/run installs it)"
     n = _free_display()
-    server = subprocess.Popen([xvfb, f":{n}", "-screen", "0", "1024x768x24", "-nolisten", "tcp"],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    server = subprocess.Popen(
+        [xvfb, f":{n}", "-screen", "0", "1024x768x24", "-nolisten", "tcp"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     try:
         deadline = time.monotonic() + 10.0
         while not Path(f"/tmp/.X11-unix/X{n}").exists():
@@ -48,9 +51,24 @@ def test_demo_with_a_display_spawns_and_saves_into_the_session(tmp_path: Path) -
         env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
         session = tmp_path / "session"
         proc = subprocess.run(
-            [sys.executable, "-m", "app", "demo", "--seconds", "6", "--speed", "6",
-             "--no-progress", "--record", str(session)],
-            cwd=tmp_path, env=env, capture_output=True, text=True, timeout=180,
+            [
+                sys.executable,
+                "-m",
+                "app",
+                "demo",
+                "--seconds",
+                "6",
+                "--speed",
+                "6",
+                "--no-progress",
+                "--record",
+                str(session),
+            ],
+            cwd=tmp_path,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=180,
         )
     finally:
         server.terminate()  # a viewer still running loses its display and exits with it

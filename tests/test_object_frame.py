@@ -36,9 +36,15 @@ def _small_rotations(rng: np.random.Generator, n: int, sigma_deg: float) -> np.n
     return rotation_from_quat_wxyz(q)
 
 
-def simulated_session(moving: bool, seed: int = 0, duration_s: float = 90.0, rate_hz: float = 15.0,
-                      obj: str = "bottle", ref_noise_deg: float = 0.15, ref_noise_cm: float = 0.2
-                      ) -> tuple[SampleBatch, Pose]:
+def simulated_session(
+    moving: bool,
+    seed: int = 0,
+    duration_s: float = 90.0,
+    rate_hz: float = 15.0,
+    obj: str = "bottle",
+    ref_noise_deg: float = 0.15,
+    ref_noise_cm: float = 0.2,
+) -> tuple[SampleBatch, Pose]:
     """Polled cycles of stations 1-3 (fingers) then 4 (reference), frame counts, quaternions.
 
     Returns the batch and the true world_from_object (a stack, one pose per cycle).
@@ -68,8 +74,9 @@ def simulated_session(moving: bool, seed: int = 0, duration_s: float = 90.0, rat
     return SampleBatch.from_arrays(times, stations, pos, frame=frame, quat_wxyz=quat), wfo
 
 
-def run(batch: SampleBatch, cfg: ExperimentConfig, chunk: int | None = None
-        ) -> tuple[np.ndarray, np.ndarray, dict[str, int], SamplePreprocessor]:
+def run(
+    batch: SampleBatch, cfg: ExperimentConfig, chunk: int | None = None
+) -> tuple[np.ndarray, np.ndarray, dict[str, int], SamplePreprocessor]:
     """All mapped (xyz (N, 3), t (N,)) through a fresh preprocessor, in chunks of `chunk` rows."""
     pre = SamplePreprocessor(cfg)
     xs, ts, dropped = [], [], {}
@@ -112,9 +119,11 @@ def test_moving_exploration_maps_where_the_fixed_one_does(seed: int) -> None:
     # the same exploration without correction: the motion smears the map
     raw = build(moving.select(moving.station != REF).xyz_cm, "decay")
     ch_raw, gap_raw = compare(mf, raw)
-    print(f"seed {seed}: corrected Chamfer {ch:.3f} cm, centroid gap {gap:.3f} cm; "
-          f"uncorrected Chamfer {ch_raw:.3f}, gap {gap_raw:.3f}; "
-          f"cells {mf.occupied_count}/{mm.occupied_count}")
+    print(
+        f"seed {seed}: corrected Chamfer {ch:.3f} cm, centroid gap {gap:.3f} cm; "
+        f"uncorrected Chamfer {ch_raw:.3f}, gap {gap_raw:.3f}; "
+        f"cells {mf.occupied_count}/{mm.occupied_count}"
+    )
     assert ch < CFG.cell_cm and gap < CFG.cell_cm
     assert ch_raw > 2 * CFG.cell_cm  # the check can fail: the uncorrected map does
     # the seed's own model, sparser, still lands within a cell
@@ -180,8 +189,13 @@ def test_euler_only_reference_is_used_and_missing_orientation_is_an_error() -> N
 
     batch, _ = simulated_session(True, seed=5, duration_s=10.0)
     x_q, _, _, _ = run(batch, CFG)
-    euler = SampleBatch.from_arrays(batch.t_s, batch.station, batch.xyz_cm, frame=batch.frame,
-                                    euler_deg=euler_deg_from_quat_wxyz(batch.quat_wxyz))
+    euler = SampleBatch.from_arrays(
+        batch.t_s,
+        batch.station,
+        batch.xyz_cm,
+        frame=batch.frame,
+        euler_deg=euler_deg_from_quat_wxyz(batch.quat_wxyz),
+    )
     x_e, _, _, _ = run(euler, CFG)
     np.testing.assert_allclose(x_e, x_q, atol=1e-9)
     bare = SampleBatch.from_arrays(batch.t_s, batch.station, batch.xyz_cm, frame=batch.frame)
@@ -209,6 +223,7 @@ def test_without_a_reference_station_nothing_moves() -> None:
 
 # ----------------------------------------------------------------------------- end to end over the wire
 
+
 def _acquire(moving: bool, until_s: float, seed: int = 0) -> SampleBatch:
     """Samples from the real driver over TCP from a virtual Liberty with a reference station."""
     import time
@@ -217,10 +232,14 @@ def _acquire(moving: bool, until_s: float, seed: int = 0) -> SampleBatch:
     from devices.virtual.server import VirtualLibertyServer
 
     batches: list[SampleBatch] = []
-    with VirtualLibertyServer(seed=seed, moving=moving, reference_station=REF, contact=True,
-                              speed=20.0) as srv, \
-            driver.LibertyDriver(srv.url, stations=CFG.stations, continuous_hz=240,
-                                 orientation=True, contact="stylus") as drv:
+    with (
+        VirtualLibertyServer(
+            seed=seed, moving=moving, reference_station=REF, contact=True, speed=20.0
+        ) as srv,
+        driver.LibertyDriver(
+            srv.url, stations=CFG.stations, continuous_hz=240, orientation=True, contact="stylus"
+        ) as drv,
+    ):
         deadline = time.monotonic() + 60.0
         t_max = -1.0
         while t_max < until_s:
@@ -251,14 +270,18 @@ def test_moving_object_through_the_real_driver_matches_the_fixed_one() -> None:
     maps = []
     for batch in (fixed, moving):
         pre = SamplePreprocessor(cfg)
-        xs = [pre.process(batch.select(np.arange(s, min(len(batch), s + 997)))).map_xyz_cm
-              for s in range(0, len(batch), 997)]
+        xs = [
+            pre.process(batch.select(np.arange(s, min(len(batch), s + 997)))).map_xyz_cm
+            for s in range(0, len(batch), 997)
+        ]
         xs.append(pre.flush().map_xyz_cm)
         maps.append(build(np.concatenate(xs), "decay"))
     ch, gap = compare(*maps)
     raw = build(moving.select((moving.station != REF) & (moving.stylus > 0)).xyz_cm, "decay")
     ch_raw, _ = compare(maps[0], raw)
-    print(f"driver: corrected Chamfer {ch:.3f} cm, centroid gap {gap:.3f} cm; uncorrected {ch_raw:.3f}"
-          f" ({len(common)} common cycles, {lost} in one run only)")
+    print(
+        f"driver: corrected Chamfer {ch:.3f} cm, centroid gap {gap:.3f} cm; uncorrected {ch_raw:.3f}"
+        f" ({len(common)} common cycles, {lost} in one run only)"
+    )
     assert ch < CFG.cell_cm and gap < CFG.cell_cm
     assert ch_raw > CFG.cell_cm and ch_raw > 4 * ch  # uncorrected, the map is smeared

@@ -59,8 +59,11 @@ def _run(cfg: ExperimentConfig, factory, rrd: Path, **kw) -> Session:
 
 
 def _updates_in(rrd: Path) -> int:
-    return sum(ch.num_rows for ch in RrdReader(rrd).stream()
-               if ch.entity_path == "/world/map/occupied" and not ch.is_static)
+    return sum(
+        ch.num_rows
+        for ch in RrdReader(rrd).stream()
+        if ch.entity_path == "/world/map/occupied" and not ch.is_static
+    )
 
 
 def test_final_map_is_independent_of_the_interval(csv_path: Path, tmp_path: Path) -> None:
@@ -68,8 +71,12 @@ def test_final_map_is_independent_of_the_interval(csv_path: Path, tmp_path: Path
     total = len(load_samples(csv_path).batch)
     runs = {}
     for interval in (0.2, 5.0):
-        s = _run(cfg, lambda: ReplaySource(csv_path, speed=math.inf), tmp_path / f"{interval}.rrd",
-                 interval_s=interval)
+        s = _run(
+            cfg,
+            lambda: ReplaySource(csv_path, speed=math.inf),
+            tmp_path / f"{interval}.rrd",
+            interval_s=interval,
+        )
         res = s.result
         assert res.error is None and res.ended_by == "end of source"
         assert res.samples_received == total
@@ -87,8 +94,14 @@ def test_final_map_is_independent_of_the_interval(csv_path: Path, tmp_path: Path
 def test_seconds_stops_on_the_device_clock(csv_path: Path, tmp_path: Path) -> None:
     cfg = ExperimentConfig()
     seen: list[Progress] = []
-    s = _run(cfg, lambda: ReplaySource(csv_path, speed=40.0), tmp_path / "sec.rrd", seconds=4.0,
-             progress=seen.append, progress_period_s=0.02)
+    s = _run(
+        cfg,
+        lambda: ReplaySource(csv_path, speed=40.0),
+        tmp_path / "sec.rrd",
+        seconds=4.0,
+        progress=seen.append,
+        progress_period_s=0.02,
+    )
     res = s.result
     assert res.ended_by == "seconds"
     assert 4.0 - 1 / 30 - 1e-9 <= res.sensor_s < 4.0  # exactly the samples before 4 s
@@ -129,8 +142,7 @@ def test_a_crash_in_the_source_ends_the_session_with_saving(csv_path: Path, tmp_
     rec_dir = tmp_path / "session"
     recorder = SessionRecorder(rec_dir, config_toml=config_to_toml(cfg), identity="test")
     rrd = tmp_path / "crash.rrd"
-    s = _run(cfg, lambda: _CrashingSource(csv_path, good=20), rrd, recorder=recorder,
-             interval_s=0.5)
+    s = _run(cfg, lambda: _CrashingSource(csv_path, good=20), rrd, recorder=recorder, interval_s=0.5)
     res = s.result
     assert isinstance(res.error, RuntimeError) and "simulated crash" in str(res.error)
     assert res.ended_by == "error"
@@ -139,8 +151,12 @@ def test_a_crash_in_the_source_ends_the_session_with_saving(csv_path: Path, tmp_
     # the .rrd is complete (footer written) and holds the final update and the error in the log
     RrdReader(rrd).store()
     assert _updates_in(rrd) == res.updates >= 1
-    texts = [t for ch in RrdReader(rrd).stream() if ch.entity_path == "/log"
-             for t in ch.to_record_batch().column("TextLog:text").to_pylist()]
+    texts = [
+        t
+        for ch in RrdReader(rrd).stream()
+        if ch.entity_path == "/log"
+        for t in ch.to_record_batch().column("TextLog:text").to_pylist()
+    ]
     assert any("simulated crash" in t[0] for t in texts)
 
 
@@ -151,8 +167,7 @@ def test_ctrl_c_ends_cleanly(csv_path: Path, tmp_path: Path) -> None:
         raise KeyboardInterrupt
 
     rrd = tmp_path / "int.rrd"
-    s = _run(cfg, lambda: ReplaySource(csv_path, speed=5.0), rrd, progress=interrupt,
-             progress_period_s=0.0)
+    s = _run(cfg, lambda: ReplaySource(csv_path, speed=5.0), rrd, progress=interrupt, progress_period_s=0.0)
     assert s.result.interrupted and s.result.ended_by == "ctrl-c"
     assert s.result.error is None
     assert _updates_in(rrd) == s.result.updates >= 1
@@ -190,8 +205,9 @@ def test_a_device_clock_jump_skips_the_empty_intervals(tmp_path: Path) -> None:
         lines += [f"{t0 + i / 10:.3f},1,30.0,0.0,-8.0" for i in range(30)]
     csv = tmp_path / "jump.csv"
     csv.write_text("\n".join(lines) + "\n", encoding="ascii")
-    s = _run(ExperimentConfig(), lambda: ReplaySource(csv, speed=math.inf), tmp_path / "j.rrd",
-             interval_s=1.0)
+    s = _run(
+        ExperimentConfig(), lambda: ReplaySource(csv, speed=math.inf), tmp_path / "j.rrd", interval_s=1.0
+    )
     assert s.result.updates == 3 + 2 + 1
     assert [t for _, t, _ in s.centroid_history][:5] == [1.0, 2.0, 3.0, 5001.0, 5002.0]
     assert s.map.samples_used == 60

@@ -37,8 +37,17 @@ def test_ply_without_probability_and_empty(tmp_path: Path) -> None:
 
 def test_read_foreign_ply_with_other_properties_and_faces(tmp_path: Path) -> None:
     # a camera-style binary cloud: double x y z, colours, a normal, then a face element
-    dtype = np.dtype([("x", "<f8"), ("nx", "<f4"), ("y", "<f8"), ("z", "<f8"),
-                      ("red", "u1"), ("green", "u1"), ("blue", "u1")])
+    dtype = np.dtype(
+        [
+            ("x", "<f8"),
+            ("nx", "<f4"),
+            ("y", "<f8"),
+            ("z", "<f8"),
+            ("red", "u1"),
+            ("green", "u1"),
+            ("blue", "u1"),
+        ]
+    )
     rec = np.zeros(3, dtype=dtype)
     rec["x"], rec["y"], rec["z"] = [1, 2, 3], [4, 5, 6], [7, 8, 9]
     header = (
@@ -69,21 +78,37 @@ def test_read_npy(tmp_path: Path) -> None:
         read_cloud(tmp_path / "bad.npy")
 
 
-@pytest.mark.parametrize("content, message", [
-    (b"hello", "not a PLY"),
-    (b"ply\nformat binary_big_endian 1.0\nelement vertex 1\nproperty float x\nend_header\n",
-     "binary_big_endian"),
-    (b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nend_header\n1 2\n",
-     "no z property"),
-    (b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\n"
-     b"property float z\nend_header\n1 2 3\n", "vertex lines"),
-    (b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\n"
-     b"property float z\nend_header\n1 abc 3\n", "non-numeric"),
-    (b"ply\nformat binary_little_endian 1.0\nelement vertex 5\nproperty float x\nproperty float y\n"
-     b"property float z\nend_header\n" + bytes(12), "truncated"),
-    (b"ply\nformat ascii 1.0\nelement vertex many\nend_header\n", "element count"),
-    (b"ply\nformat ascii 1.0\nelement vertex 1\n", "end_header"),
-])
+@pytest.mark.parametrize(
+    "content, message",
+    [
+        (b"hello", "not a PLY"),
+        (
+            b"ply\nformat binary_big_endian 1.0\nelement vertex 1\nproperty float x\nend_header\n",
+            "binary_big_endian",
+        ),
+        (
+            b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nend_header\n1 2\n",
+            "no z property",
+        ),
+        (
+            b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\n"
+            b"property float z\nend_header\n1 2 3\n",
+            "vertex lines",
+        ),
+        (
+            b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\n"
+            b"property float z\nend_header\n1 abc 3\n",
+            "non-numeric",
+        ),
+        (
+            b"ply\nformat binary_little_endian 1.0\nelement vertex 5\nproperty float x\nproperty float y\n"
+            b"property float z\nend_header\n" + bytes(12),
+            "truncated",
+        ),
+        (b"ply\nformat ascii 1.0\nelement vertex many\nend_header\n", "element count"),
+        (b"ply\nformat ascii 1.0\nelement vertex 1\n", "end_header"),
+    ],
+)
 def test_bad_ply_files_raise_clear_errors(tmp_path: Path, content: bytes, message: str) -> None:
     path = tmp_path / "bad.ply"
     path.write_bytes(content)

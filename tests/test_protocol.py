@@ -48,23 +48,27 @@ def records_of(items: list[object]) -> list[LibertyRecord]:
 
 # --------------------------------------------------------------------------- commands
 
-@pytest.mark.parametrize(("args", "expected"), [
-    (("P",), b"P"),
-    (("C",), b"C\r"),
-    (("F", 1), b"F1\r"),
-    (("U", 1), b"U1\r"),
-    (("O", "*", 2, 9, 11, 1), b"O*,2,9,11,1\r"),
-    (("H", "*", 0.0, 0.0, -1.0), b"H*,0,0,-1\r"),
-    (("H", 1, 0.5, 0, 1), b"H1,0.5,0,1\r"),
-    (("R", 4), b"R4\r"),
-    (("Q", 0), b"Q0\r"),
-    (("^U", 0), b"\x150\r"),
-    (("^U", 2, 1), b"\x152,1\r"),
-    (("^V",), b"\x16\r"),
-    (("^Y",), b"\x19\r"),
-    (("^E", 0), b"\x050\r"),
-    (("",), b"\r"),
-])
+
+@pytest.mark.parametrize(
+    ("args", "expected"),
+    [
+        (("P",), b"P"),
+        (("C",), b"C\r"),
+        (("F", 1), b"F1\r"),
+        (("U", 1), b"U1\r"),
+        (("O", "*", 2, 9, 11, 1), b"O*,2,9,11,1\r"),
+        (("H", "*", 0.0, 0.0, -1.0), b"H*,0,0,-1\r"),
+        (("H", 1, 0.5, 0, 1), b"H1,0.5,0,1\r"),
+        (("R", 4), b"R4\r"),
+        (("Q", 0), b"Q0\r"),
+        (("^U", 0), b"\x150\r"),
+        (("^U", 2, 1), b"\x152,1\r"),
+        (("^V",), b"\x16\r"),
+        (("^Y",), b"\x19\r"),
+        (("^E", 0), b"\x050\r"),
+        (("",), b"\r"),
+    ],
+)
 def test_encode_command(args: tuple[object, ...], expected: bytes) -> None:
     out = encode_command(*args)  # type: ignore[arg-type]
     assert out == expected
@@ -79,10 +83,10 @@ def test_encode_command_rejects(bad: tuple[object, ...]) -> None:
 
 # --------------------------------------------------------------------------- items and records
 
+
 def test_item_table_sizes() -> None:
     sizes = {i: it.binary_size for i, it in OUTPUT_ITEMS.items()}
-    assert sizes == {0: 1, 1: 2, 2: 12, 3: 12, 4: 12, 5: 12, 6: 36, 7: 16, 8: 4, 9: 4, 10: 4,
-                     11: 4, 12: 4}
+    assert sizes == {0: 1, 1: 2, 2: 12, 3: 12, 4: 12, 5: 12, 6: 36, 7: 16, 8: 4, 9: 4, 10: 4, 11: 4, 12: 4}
     assert body_size([2, 4, 1]) == 26
     assert record_size([2]) == 20  # the page's position-only record
     assert record_size([2, 4, 1], "ascii") == len(WORKED_ASCII)
@@ -120,8 +124,9 @@ def test_round_trip_each_item(item: int, fmt: str) -> None:
     assert len(data) == record_size(items, fmt)
     dec = LibertyDecoder(items, fmt)
     out = dec.feed(data)
-    expected = rec if fmt == "binary" else LibertyRecord(
-        **{**rec.__dict__, "command": ord("P")})  # ASCII records carry no command byte
+    expected = (
+        rec if fmt == "binary" else LibertyRecord(**{**rec.__dict__, "command": ord("P")})
+    )  # ASCII records carry no command byte
     assert out == [expected]
     assert dec.skipped_bytes == 0
     assert encode_record(out[0], items, fmt) == encode_record(expected, items, fmt)
@@ -130,8 +135,9 @@ def test_round_trip_each_item(item: int, fmt: str) -> None:
 @pytest.mark.parametrize("fmt", ["binary", "ascii"])
 def test_round_trip_all_items_with_flag(fmt: str) -> None:
     items = [2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 0, 1]
-    rec = LibertyRecord(**{**sample_record(items, fmt == "ascii").__dict__, "error": ord("u"),
-                           "command": ord("P")})
+    rec = LibertyRecord(
+        **{**sample_record(items, fmt == "ascii").__dict__, "error": ord("u"), "command": ord("P")}
+    )
     out = LibertyDecoder(items, fmt).feed(encode_record(rec, items, fmt) * 2)
     assert out == [rec, rec]
 
@@ -146,13 +152,12 @@ def test_worked_example_decode_and_encode() -> None:
     assert rec.euler == pytest.approx((3.051, 1.126, -0.674), abs=1e-6)
     assert encode_record(rec, [2, 4, 1]) == WORKED_EXAMPLE
     # and built from the page's decimal numbers, byte for byte
-    built = LibertyRecord(1, ord("C"), 0, position=(16.082, -0.387, 0.713),
-                          euler=(3.051, 1.126, -0.674))
+    built = LibertyRecord(1, ord("C"), 0, position=(16.082, -0.387, 0.713), euler=(3.051, 1.126, -0.674))
     assert encode_record(built, [2, 4, 1]) == WORKED_EXAMPLE
     assert encode_record(built, [2, 4, 1], "ascii") == WORKED_ASCII
     assert LibertyDecoder([2, 4, 1], "ascii").feed(WORKED_ASCII) == [
-        LibertyRecord(1, ord("P"), 0, position=(16.082, -0.387, 0.713),
-                      euler=(3.051, 1.126, -0.674))]
+        LibertyRecord(1, ord("P"), 0, position=(16.082, -0.387, 0.713), euler=(3.051, 1.126, -0.674))
+    ]
 
 
 def test_encode_record_missing_field() -> None:
@@ -161,6 +166,7 @@ def test_encode_record_missing_field() -> None:
 
 
 # --------------------------------------------------------------------------- replies
+
 
 def test_binary_replies_with_unknown_list() -> None:
     who = encode_reply(0, 0x16, 0, "Polhemus LIBERTY 16 stations\r\nfirmware 3.2\r\n")
@@ -179,8 +185,13 @@ def test_binary_replies_with_unknown_list() -> None:
 
 
 def test_ascii_replies_and_text() -> None:
-    data = (b"LIBERTY Ready!\r\n" + encode_reply(0, 0x16, 0, "Polhemus LIBERTY", "ascii")
-            + b"\r\nSerial 123\r\n" + encode_reply(0, 0x15, 0, "00030003", "ascii") + b"\r\n")
+    data = (
+        b"LIBERTY Ready!\r\n"
+        + encode_reply(0, 0x16, 0, "Polhemus LIBERTY", "ascii")
+        + b"\r\nSerial 123\r\n"
+        + encode_reply(0, 0x15, 0, "00030003", "ascii")
+        + b"\r\n"
+    )
     out = LibertyDecoder([2, 4, 1], "ascii").feed(data)
     assert isinstance(out[0], Banner)
     assert isinstance(out[1], Reply) and out[1].answers("^V") and out[1].text == "Polhemus LIBERTY"
@@ -208,9 +219,16 @@ ITEMS = [2, 7, 8, 9, 11, 1]
 
 
 def rec(i: int, station: int = 1) -> LibertyRecord:
-    return LibertyRecord(station=station, command=ord("C"), error=0,
-                         position=(f32(i * 0.25), f32(-i), 2.0), quaternion=(1.0, 0.0, 0.0, 0.0),
-                         timestamp_ms=i * 4, frame=i, distortion=0)
+    return LibertyRecord(
+        station=station,
+        command=ord("C"),
+        error=0,
+        position=(f32(i * 0.25), f32(-i), 2.0),
+        quaternion=(1.0, 0.0, 0.0, 0.0),
+        timestamp_ms=i * 4,
+        frame=i,
+        distortion=0,
+    )
 
 
 def test_trap_truncated_record_followed_by_next() -> None:
@@ -233,9 +251,16 @@ def test_trap_garbage_after_good_record_keeps_it() -> None:
 def test_trap_ly_inside_float_payload() -> None:
     ly = struct.unpack("<f", b"\x00\x00LY")[0]  # a float whose bytes end with 'LY'
     ly2 = struct.unpack("<f", b"LY\x01C")[0]  # ... and one that looks like a header start
-    r = LibertyRecord(station=2, command=ord("P"), error=0, position=(ly, ly2, ly),
-                      quaternion=(ly2, ly, ly2, ly), timestamp_ms=0x594C, frame=0x43014C59,
-                      distortion=0x594C)
+    r = LibertyRecord(
+        station=2,
+        command=ord("P"),
+        error=0,
+        position=(ly, ly2, ly),
+        quaternion=(ly2, ly, ly2, ly),
+        timestamp_ms=0x594C,
+        frame=0x43014C59,
+        distortion=0x594C,
+    )
     data = encode_record(r, ITEMS)
     assert data.count(b"LY") >= 6
     dec = LibertyDecoder(ITEMS)
@@ -245,10 +270,9 @@ def test_trap_ly_inside_float_payload() -> None:
 
 def test_stray_text_and_echoes_in_binary_stream() -> None:
     good = encode_record(rec(3), ITEMS)
-    stream = (BANNER + b"\r\n" + good + b"O*,2,7,8,9,11,1\r" + b"P" + good + b"F1\rU1\r" + good)
+    stream = BANNER + b"\r\n" + good + b"O*,2,7,8,9,11,1\r" + b"P" + good + b"F1\rU1\r" + good
     dec = LibertyDecoder(ITEMS)
-    out = [x for chunk in (stream[i:i + 7] for i in range(0, len(stream), 7))
-           for x in dec.feed(chunk)]
+    out = [x for chunk in (stream[i : i + 7] for i in range(0, len(stream), 7)) for x in dec.feed(chunk)]
     assert records_of(out) == [rec(3)] * 3
     assert any(isinstance(x, Banner) for x in out)
     assert dec.skipped_bytes == 2 + 16 + 1 + 6
@@ -273,18 +297,32 @@ uint32 = st.integers(0, 2**32 - 1)
 @st.composite
 def records(draw: st.DrawFn) -> LibertyRecord:
     return LibertyRecord(
-        station=draw(st.integers(1, 16)), command=draw(st.sampled_from([ord("C"), ord("P")])),
+        station=draw(st.integers(1, 16)),
+        command=draw(st.sampled_from([ord("C"), ord("P")])),
         error=draw(st.sampled_from([0, 0, 0, ord("a"), ord("u")])),
         position=tuple(draw(st.lists(values32, min_size=3, max_size=3))),  # type: ignore[arg-type]
         quaternion=tuple(draw(st.lists(values32, min_size=4, max_size=4))),  # type: ignore[arg-type]
-        timestamp_ms=draw(uint32), frame=draw(uint32), distortion=draw(st.integers(0, 2)),
+        timestamp_ms=draw(uint32),
+        frame=draw(uint32),
+        distortion=draw(st.integers(0, 2)),
     )
 
 
 garbage = st.one_of(
     st.binary(min_size=1, max_size=30),
-    st.sampled_from([b"LY", b"L", b"LY\x01", b"LY\x01C\x00\x00", b"LIBERTY Ready!\r\n", b"P",
-                     b"O*,2,9,1\r", b"\x00\x00", b"LY\x00\x16\x00\x00\x05\x00"]),
+    st.sampled_from(
+        [
+            b"LY",
+            b"L",
+            b"LY\x01",
+            b"LY\x01C\x00\x00",
+            b"LIBERTY Ready!\r\n",
+            b"P",
+            b"O*,2,9,1\r",
+            b"\x00\x00",
+            b"LY\x00\x16\x00\x00\x05\x00",
+        ]
+    ),
 )
 fault = st.sampled_from(["none", "none", "garbage", "truncate", "delete"])
 
@@ -306,10 +344,10 @@ def damaged_streams(draw: st.DrawFn, items: list[int]) -> tuple[bytes, list[Libe
             out += draw(garbage)
             f = "none"
         if f == "truncate":
-            data = data[:draw(st.integers(1, len(data) - 1))]
+            data = data[: draw(st.integers(1, len(data) - 1))]
         elif f == "delete":
             k = draw(st.integers(0, len(data) - 1))
-            data = data[:k] + data[k + 1:]
+            data = data[:k] + data[k + 1 :]
         out += data
         previous_damaged = f != "none"
         if not previous_damaged:
@@ -332,7 +370,7 @@ def check_damaged_binary_stream(data: st.DataObject) -> None:
     k = 0
     while i < len(stream):
         step = cuts[k % len(cuts)]
-        out += dec.feed(stream[i:i + step])
+        out += dec.feed(stream[i : i + step])
         i += step
         k += 1
     out += dec.flush()
@@ -362,19 +400,27 @@ def test_fuzz_damaged_ascii_stream(data: st.DataObject) -> None:
     expected = []
     for _ in range(n):
         r = LibertyRecord(
-            station=data.draw(st.integers(1, 16)), command=ord("P"),
+            station=data.draw(st.integers(1, 16)),
+            command=ord("P"),
             error=data.draw(st.sampled_from([0, ord("a"), ord("u")])),
-            position=tuple(data.draw(st.lists(st.integers(-99999, 99999).map(lambda v: v / 1000),
-                                              min_size=3, max_size=3))),  # type: ignore[arg-type]
-            quaternion=tuple(data.draw(st.lists(st.integers(-99999, 99999).map(
-                lambda v: v / 100000), min_size=4, max_size=4))),  # type: ignore[arg-type]
-            frame=data.draw(uint32))
+            position=tuple(
+                data.draw(
+                    st.lists(st.integers(-99999, 99999).map(lambda v: v / 1000), min_size=3, max_size=3)
+                )
+            ),  # type: ignore[arg-type]
+            quaternion=tuple(
+                data.draw(
+                    st.lists(st.integers(-99999, 99999).map(lambda v: v / 100000), min_size=4, max_size=4)
+                )
+            ),  # type: ignore[arg-type]
+            frame=data.draw(uint32),
+        )
         line = encode_record(r, items, "ascii")
         f = data.draw(st.sampled_from(["none", "garbage", "truncate"]))
         if f == "garbage":
             stream += data.draw(st.text("xyzXYZ#!@ P", min_size=1, max_size=10)).encode()
         if f == "truncate":  # cutting only the LF leaves a whole record behind its CR
-            line = line[:data.draw(st.integers(1, len(line) - 2))]
+            line = line[: data.draw(st.integers(1, len(line) - 2))]
         else:
             expected.append(r)
         stream += line
@@ -382,20 +428,25 @@ def test_fuzz_damaged_ascii_stream(data: st.DataObject) -> None:
     out: list[object] = []
     step = data.draw(st.integers(1, 80))
     for i in range(0, len(stream), step):
-        out += dec.feed(bytes(stream[i:i + step]))
+        out += dec.feed(bytes(stream[i : i + step]))
     out += dec.flush()
     assert records_of(out) == expected
 
 
 @settings(max_examples=60, deadline=None)
-@given(blob=st.binary(max_size=600), fmt=st.sampled_from(["binary", "ascii"]),
-       items=st.sampled_from([None, [2, 4, 1], [2, 7, 8, 9, 11, 1]]), step=st.integers(1, 50))
+@given(
+    blob=st.binary(max_size=600),
+    fmt=st.sampled_from(["binary", "ascii"]),
+    items=st.sampled_from([None, [2, 4, 1], [2, 7, 8, 9, 11, 1]]),
+    step=st.integers(1, 50),
+)
 def test_decoder_never_raises_and_accounts_for_every_byte(
-        blob: bytes, fmt: str, items: list[int] | None, step: int) -> None:
+    blob: bytes, fmt: str, items: list[int] | None, step: int
+) -> None:
     dec = LibertyDecoder(items, fmt)
     out = []
     for i in range(0, len(blob), step):
-        out += dec.feed(blob[i:i + step])
+        out += dec.feed(blob[i : i + step])
     out += dec.flush()
     assert dec.pending == 0
     assert dec.skipped_bytes <= len(blob)

@@ -27,16 +27,21 @@ CONFIG = '[config]\nside_cm = 35.0\norigin_cm = [12.5, -17.5, -33.0]\n\n[config.
 HEADER = "time_s,sensor,x_cm,y_cm,z_cm"
 
 
-def random_batch(rng: np.random.Generator, n: int, *, quat: bool = True, euler: bool = False,
-                 t0: float = 0.0) -> SampleBatch:
+def random_batch(
+    rng: np.random.Generator, n: int, *, quat: bool = True, euler: bool = False, t0: float = 0.0
+) -> SampleBatch:
     """Values as they come off the wire: float32 positions widened, odd float64 times."""
     t = t0 + np.sort(rng.uniform(0, 10, n)) + rng.uniform(0, 1e-9, n)
     xyz = rng.normal(20, 15, (n, 3)).astype(np.float32).astype(np.float64)
     xyz[0] = [np.float32(1e-30), np.float32(-3.4e38), np.float32(16.082)]  # extremes
     return SampleBatch.from_arrays(
-        t, rng.integers(1, 17, n), xyz,
-        frame=rng.integers(0, 2**32, n), flags=rng.integers(0, 256, n),
-        distortion=rng.integers(-1, 3, n), stylus=rng.integers(-1, 2, n),
+        t,
+        rng.integers(1, 17, n),
+        xyz,
+        frame=rng.integers(0, 2**32, n),
+        flags=rng.integers(0, 256, n),
+        distortion=rng.integers(-1, 3, n),
+        stylus=rng.integers(-1, 2, n),
         sync=rng.integers(-(2**31), 2**31, n),
         quat_wxyz=rng.normal(size=(n, 4)).astype(np.float32).astype(np.float64) if quat else None,
         euler_deg=rng.uniform(-180, 180, (n, 3)) if euler else None,
@@ -65,14 +70,18 @@ def good_rows(n: int) -> list[str]:
 
 # ------------------------------------------------------------------------------------ round trip
 
+
 @pytest.mark.parametrize("quat,euler", [(True, False), (False, False), (True, True)])
 def test_every_column_round_trips_exactly(tmp_path: Path, quat: bool, euler: bool) -> None:
     rng = np.random.default_rng(1)
-    batches = [random_batch(rng, n, quat=quat, euler=euler, t0=10.0 * k)
-               for k, n in enumerate((1, 57, 300))]
+    batches = [random_batch(rng, n, quat=quat, euler=euler, t0=10.0 * k) for k, n in enumerate((1, 57, 300))]
     items = [2, *([4] if euler else []), *([7] if quat else []), 9, 1]
-    with SessionRecorder(tmp_path / "s", config_toml=CONFIG, identity="Polhemus LIBERTY\n8 \"st\"",
-                         decoder_info={"items": items, "format": "binary"}) as rec:
+    with SessionRecorder(
+        tmp_path / "s",
+        config_toml=CONFIG,
+        identity='Polhemus LIBERTY\n8 "st"',
+        decoder_info={"items": items, "format": "binary"},
+    ) as rec:
         for b in batches:
             rec.on_batch(b)
         rec.on_batch(SampleBatch.empty())
@@ -90,8 +99,12 @@ def test_every_column_round_trips_exactly(tmp_path: Path, quat: bool, euler: boo
 def test_session_toml_holds_config_identity_decoder_and_counts(tmp_path: Path) -> None:
     rng = np.random.default_rng(2)
     identity = 'Polhemus LIBERTY 8 "sensors"\r\nFirmware 1.0\\x\t'
-    rec = SessionRecorder(tmp_path / "s", config_toml=CONFIG, identity=identity,
-                          decoder_info={"items": [2, 7, 9, 1], "format": "binary", "rate_hz": 240.0})
+    rec = SessionRecorder(
+        tmp_path / "s",
+        config_toml=CONFIG,
+        identity=identity,
+        decoder_info={"items": [2, 7, 9, 1], "format": "binary", "rate_hz": 240.0},
+    )
     before = tomllib.loads((tmp_path / "s" / "session.toml").read_text())
     assert "end_time" not in before["session"]  # written at start, so a killed session has one
     rec.on_batch(random_batch(rng, 10))
@@ -147,10 +160,18 @@ def test_session_without_samples_loads_as_empty(tmp_path: Path) -> None:
 
 # ------------------------------------------------------------------------------------ good input
 
+
 def test_plain_csv_with_extra_columns_crlf_bom_and_blank_lines(tmp_path: Path) -> None:
     rows = [f"{i * 0.5},{i % 2 + 1},{i}.125,-{i}.5,{i * 2}e-1,hello,{i}" for i in range(6)]
-    text = "\ufeff" + HEADER + ",comment,frame\r\n" + "\r\n".join(rows[:3]) + "\r\n\r\n" \
-        + "\r\n".join(rows[3:]) + "\r\n"
+    text = (
+        "\ufeff"
+        + HEADER
+        + ",comment,frame\r\n"
+        + "\r\n".join(rows[:3])
+        + "\r\n\r\n"
+        + "\r\n".join(rows[3:])
+        + "\r\n"
+    )
     loaded = load_samples(write(tmp_path, text))
     assert loaded.rows == 6 and loaded.warnings == []
     np.testing.assert_array_equal(loaded.batch.t_s, np.arange(6) * 0.5)
@@ -173,6 +194,7 @@ def test_station_written_as_float_integer_is_accepted(tmp_path: Path) -> None:
 
 # ------------------------------------------------------------------------------------- bad input
 
+
 def bad_file(tmp_path: Path, line: int, bad_row: str, total: int = 80) -> Path:
     """A CSV whose file line `line` is `bad_row` (line 1 is the header)."""
     rows = good_rows(total)
@@ -187,11 +209,14 @@ def test_non_numeric_field_names_file_line_column_and_value(tmp_path: Path) -> N
     assert str(err.value) == "line 57 of run.csv: x_cm is 'abc', expected a number"
 
 
-@pytest.mark.parametrize("row,col,value", [
-    ("0.5,1,2,3,", "z_cm", "''"),
-    ("x,1,2,3,4", "time_s", "'x'"),
-    ("0.5,1,2,1_0,4", "y_cm", "'1_0'"),
-])
+@pytest.mark.parametrize(
+    "row,col,value",
+    [
+        ("0.5,1,2,3,", "z_cm", "''"),
+        ("x,1,2,3,4", "time_s", "'x'"),
+        ("0.5,1,2,1_0,4", "y_cm", "'1_0'"),
+    ],
+)
 def test_other_bad_numbers(tmp_path: Path, row: str, col: str, value: str) -> None:
     with pytest.raises(RecordingError, match=f"^line 12 of run.csv: {col} is {value}, expected a number"):
         load_samples(bad_file(tmp_path, 12, row))
@@ -199,8 +224,11 @@ def test_other_bad_numbers(tmp_path: Path, row: str, col: str, value: str) -> No
 
 @pytest.mark.parametrize("station", ["1.5", "one", "nan", "inf"])
 def test_station_not_an_integer(tmp_path: Path, station: str) -> None:
-    with pytest.raises(RecordingError, match=rf"^line 9 of run.csv: sensor is '{station}', "
-                                             r"expected a station number \(an integer\)"):
+    with pytest.raises(
+        RecordingError,
+        match=rf"^line 9 of run.csv: sensor is '{station}', "
+        r"expected a station number \(an integer\)",
+    ):
         load_samples(bad_file(tmp_path, 9, f"0.1,{station},1,2,3"))
 
 
@@ -215,8 +243,7 @@ def test_line_numbers_count_blank_lines(tmp_path: Path) -> None:
         load_samples(write(tmp_path, text))
 
 
-def test_bad_value_deep_in_a_large_file_is_located(tmp_path: Path,
-                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+def test_bad_value_deep_in_a_large_file_is_located(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(recording, "_CHUNK_BYTES", 4096)  # many pieces: the error is in a late one
     p = bad_file(tmp_path, 4321, "0.5,1,2,3,4q", total=5000)
     with pytest.raises(RecordingError, match=r"^line 4321 of run.csv: z_cm is '4q'"):
@@ -225,19 +252,23 @@ def test_bad_value_deep_in_a_large_file_is_located(tmp_path: Path,
 
 def test_bad_flags_integer(tmp_path: Path) -> None:
     text = HEADER + ",flags\n0,1,2,3,4,0\n0,1,2,3,4,300\n"
-    with pytest.raises(RecordingError,
-                       match=r"^line 3 of run.csv: flags is .300., expected an error byte"):
+    with pytest.raises(RecordingError, match=r"^line 3 of run.csv: flags is .300., expected an error byte"):
         load_samples(write(tmp_path, text))
 
 
-@pytest.mark.parametrize("header,missing", [
-    ("time_s,sensor,x_cm,z_cm", "y_cm"),
-    ("t,sensor,x_cm,y_cm,z_cm", "time_s"),
-    ("sensor,time_s,x_cm,y_cm,z_cm", "another order"),
-])
+@pytest.mark.parametrize(
+    "header,missing",
+    [
+        ("time_s,sensor,x_cm,z_cm", "y_cm"),
+        ("t,sensor,x_cm,y_cm,z_cm", "time_s"),
+        ("sensor,time_s,x_cm,y_cm,z_cm", "another order"),
+    ],
+)
 def test_missing_column(tmp_path: Path, header: str, missing: str) -> None:
-    with pytest.raises(RecordingError, match=f"^line 1 of run.csv: header is '{header}', expected "
-                                             f"it to start with {HEADER} .*{missing}"):
+    with pytest.raises(
+        RecordingError,
+        match=f"^line 1 of run.csv: header is '{header}', expected it to start with {HEADER} .*{missing}",
+    ):
         load_samples(write(tmp_path, header + "\n1,2,3,4\n"))
 
 
@@ -263,11 +294,13 @@ def test_nonfinite_rows_are_skipped_counted_and_warned(tmp_path: Path) -> None:
     loaded = load_samples(write(tmp_path, HEADER + "\n" + "\n".join(rows) + "\n"))
     assert (loaded.rows, loaded.skipped_nonfinite, len(loaded.batch)) == (10, 3, 7)
     assert np.isfinite(loaded.batch.xyz_cm).all()
-    assert loaded.warnings == ["run.csv: 3 row(s) with a NaN or infinite time or coordinate "
-                               "skipped (first at line 5)"]
+    assert loaded.warnings == [
+        "run.csv: 3 row(s) with a NaN or infinite time or coordinate skipped (first at line 5)"
+    ]
 
 
 # --------------------------------------------------------------------------------- partial lines
+
 
 def test_partial_last_line_of_a_session_is_ignored_with_a_warning(tmp_path: Path) -> None:
     rng = np.random.default_rng(4)
@@ -283,8 +316,9 @@ def test_partial_last_line_of_a_session_is_ignored_with_a_warning(tmp_path: Path
         loaded = load_samples(tmp_path / "s")
         assert loaded.rows == 39
         assert_same(loaded.batch, b.select(np.arange(40) < 39))
-        assert len(loaded.warnings) == 1 and "line 41 of s/samples.csv: partial last line" \
-            in loaded.warnings[0]
+        assert (
+            len(loaded.warnings) == 1 and "line 41 of s/samples.csv: partial last line" in loaded.warnings[0]
+        )
 
 
 def test_partial_last_line_of_a_plain_csv(tmp_path: Path) -> None:
@@ -311,8 +345,13 @@ def test_bench_load_runs() -> None:
 def test_identity_and_decoder_settings_can_come_from_events(tmp_path: Path) -> None:
     with SessionRecorder(tmp_path / "s", config_toml=CONFIG) as rec:
         rec.on_event(DeviceEvent("identity", "Polhemus LIBERTY v1"))
-        rec.on_event(DeviceEvent("configured", "binary, cm, items 2,9,1",
-                                 data={"items": [2, 9, 1], "format": "binary", "obj": object()}))
+        rec.on_event(
+            DeviceEvent(
+                "configured",
+                "binary, cm, items 2,9,1",
+                data={"items": [2, 9, 1], "format": "binary", "obj": object()},
+            )
+        )
         s = read_session(tmp_path / "s")["session"]  # rewritten at once, not only at close
         assert s["identity"] == "Polhemus LIBERTY v1"
         assert s["decoder"] == {"items": [2, 9, 1], "format": "binary"}
@@ -333,9 +372,16 @@ def test_header_written_by_pyarrow_with_quoted_names(tmp_path: Path) -> None:
 
     rng = np.random.default_rng(5)
     xyz = rng.normal(20, 15, (50, 3)).astype(np.float32).astype(np.float64)
-    table = pa.table({"time_s": np.arange(50) / 240.0, "sensor": np.arange(50) % 3 + 1,
-                      "x_cm": xyz[:, 0], "y_cm": xyz[:, 1], "z_cm": xyz[:, 2],
-                      "note": ["a,b"] * 50})
+    table = pa.table(
+        {
+            "time_s": np.arange(50) / 240.0,
+            "sensor": np.arange(50) % 3 + 1,
+            "x_cm": xyz[:, 0],
+            "y_cm": xyz[:, 1],
+            "z_cm": xyz[:, 2],
+            "note": ["a,b"] * 50,
+        }
+    )
     pacsv.write_csv(table, tmp_path / "run.csv")  # pyarrow quotes every name: "time_s","sensor",...
     assert (tmp_path / "run.csv").read_text().startswith('"time_s","sensor","x_cm"')
     loaded = load_samples(tmp_path / "run.csv")
@@ -344,8 +390,9 @@ def test_header_written_by_pyarrow_with_quoted_names(tmp_path: Path) -> None:
     np.testing.assert_array_equal(loaded.batch.t_s, np.arange(50) / 240.0)
 
 
-def test_arrays_grow_when_later_rows_are_shorter_than_the_first(tmp_path: Path,
-                                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+def test_arrays_grow_when_later_rows_are_shorter_than_the_first(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     # the output arrays are sized from the first piece's bytes per row; short rows later overflow it
     monkeypatch.setattr(recording, "_CHUNK_BYTES", 4096)
     pad = "x" * 200
@@ -354,8 +401,9 @@ def test_arrays_grow_when_later_rows_are_shorter_than_the_first(tmp_path: Path,
     loaded = load_samples(write(tmp_path, HEADER + ",note\n" + "\n".join(long_rows + short_rows) + "\n"))
     assert loaded.rows == 20_000 and len(loaded.batch) == 20_000
     np.testing.assert_array_equal(loaded.batch.t_s, np.arange(20_000))
-    np.testing.assert_array_equal(loaded.batch.xyz_cm[:, 0], np.arange(20_000) + np.where(
-        np.arange(20_000) < 100, 0.5, 0.25))
+    np.testing.assert_array_equal(
+        loaded.batch.xyz_cm[:, 0], np.arange(20_000) + np.where(np.arange(20_000) < 100, 0.5, 0.25)
+    )
     np.testing.assert_array_equal(loaded.batch.station, np.where(np.arange(20_000) < 100, 1, 2))
 
 
@@ -373,11 +421,25 @@ def test_station_as_float_in_a_late_piece_only(tmp_path: Path, monkeypatch: pyte
 
 
 def test_loaded_batch_dtypes(tmp_path: Path) -> None:
-    loaded = load_samples(write(tmp_path, HEADER + ",frame,flags,distortion,stylus,sync\n"
-                                           "0.5,1,2,3,4,4294967295,255,2,1,-2147483648\n"))
+    loaded = load_samples(
+        write(
+            tmp_path,
+            HEADER + ",frame,flags,distortion,stylus,sync\n0.5,1,2,3,4,4294967295,255,2,1,-2147483648\n",
+        )
+    )
     b = loaded.batch
     assert (b.t_s.dtype, b.station.dtype, b.xyz_cm.dtype, b.frame.dtype, b.flags.dtype) == (
-        np.float64, np.int64, np.float64, np.int64, np.uint8)
+        np.float64,
+        np.int64,
+        np.float64,
+        np.int64,
+        np.uint8,
+    )
     assert (b.frame[0], b.flags[0], b.distortion[0], b.stylus[0], b.sync[0]) == (
-        4294967295, 255, 2, 1, -2147483648)
+        4294967295,
+        255,
+        2,
+        1,
+        -2147483648,
+    )
     assert b.xyz_cm.flags.c_contiguous and b.xyz_cm.shape == (1, 3)

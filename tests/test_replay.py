@@ -84,12 +84,16 @@ def test_session_directory_replays_every_column(tmp_path: Path) -> None:
     rng = np.random.default_rng(5)
     n = 500
     b = SampleBatch.from_arrays(
-        np.arange(n) / 240, np.arange(n) % 3 + 1,
+        np.arange(n) / 240,
+        np.arange(n) % 3 + 1,
         rng.normal(size=(n, 3)).astype(np.float32).astype(float),
-        frame=np.arange(n) // 3, flags=np.where(np.arange(n) == 7, ord("a"), 0),
-        quat_wxyz=rng.normal(size=(n, 4)).astype(np.float32).astype(float))
-    with SessionRecorder(tmp_path / "s", config_toml="[config]\n",
-                         decoder_info={"items": [2, 7, 9, 1]}) as rec:
+        frame=np.arange(n) // 3,
+        flags=np.where(np.arange(n) == 7, ord("a"), 0),
+        quat_wxyz=rng.normal(size=(n, 4)).astype(np.float32).astype(float),
+    )
+    with SessionRecorder(
+        tmp_path / "s", config_toml="[config]\n", decoder_info={"items": [2, 7, 9, 1]}
+    ) as rec:
         rec.on_batch(b)
     with ReplaySource(tmp_path / "s", speed=math.inf) as src:
         events = src.events()
@@ -148,26 +152,40 @@ def test_redecode_raw_gives_the_samples_of_samples_csv(tmp_path: Path) -> None:
     flags = np.where(rng.random(n) < 0.05, ord("a"), 0)
     ts_unwrapped = ts + np.where(ts < ts[0], 2**32, 0)
     t_s = (ts_unwrapped - ts_unwrapped[0]) / 1000.0  # the driver's clock: since the first record
-    with SessionRecorder(tmp_path / "s", config_toml="[config]\n",
-                         decoder_info={"items": items, "format": "binary"}) as rec:
+    with SessionRecorder(
+        tmp_path / "s", config_toml="[config]\n", decoder_info={"items": items, "format": "binary"}
+    ) as rec:
         rec.on_raw(b"LIBERTY Ready!\r\n" + protocol.encode_reply(0, 0x16, 0, "Polhemus LIBERTY"))
         for k in range(0, n, 30):  # batches as the driver would hand them over
             raw = b""
             for i in range(k, k + 30):
                 r = protocol.LibertyRecord(
-                    station=i % 3 + 1, command=ord("C"), error=int(flags[i]),
-                    position=tuple(xyz[i]), quaternion=tuple(quat[i]),
-                    timestamp_ms=int(ts[i]), frame=int(frame[i] % 2**32), distortion=i % 3)
+                    station=i % 3 + 1,
+                    command=ord("C"),
+                    error=int(flags[i]),
+                    position=tuple(xyz[i]),
+                    quaternion=tuple(quat[i]),
+                    timestamp_ms=int(ts[i]),
+                    frame=int(frame[i] % 2**32),
+                    distortion=i % 3,
+                )
                 raw += protocol.encode_record(r, items)
                 if i % 17 == 0:
                     raw += b"\x00garbage LY\x07"  # line noise: skipped on both paths
             rec.on_raw(raw[:25])
             rec.on_raw(raw[25:])
             sl = slice(k, k + 30)
-            rec.on_batch(SampleBatch.from_arrays(
-                t_s[sl],
-                np.arange(k, k + 30) % 3 + 1, xyz[sl], frame=frame[sl] % 2**32, flags=flags[sl],
-                distortion=np.arange(k, k + 30) % 3, quat_wxyz=quat[sl]))
+            rec.on_batch(
+                SampleBatch.from_arrays(
+                    t_s[sl],
+                    np.arange(k, k + 30) % 3 + 1,
+                    xyz[sl],
+                    frame=frame[sl] % 2**32,
+                    flags=flags[sl],
+                    distortion=np.arange(k, k + 30) % 3,
+                    quat_wxyz=quat[sl],
+                )
+            )
     csv = load_samples(tmp_path / "s").batch
     again = redecode_raw(tmp_path / "s")
     assert len(again) == len(csv) == n
@@ -190,11 +208,17 @@ def test_redecode_raw_of_a_live_session_with_line_faults(tmp_path: Path, mode: d
 
     faults = Faults(garbage_rate=0.05, truncate_rate=0.02, gap_rate=0.02, flag_rate=0.02)
     q: queue.Queue[object] = queue.Queue()
-    with server.VirtualLibertyServer(faults=faults, seed=9) as srv, \
-            SessionRecorder(tmp_path / "s", config_toml="[config]\n") as rec:
-        acq = AcquisitionThread(lambda: LibertyDriver(
-            srv.url, raw_sink=rec.on_raw, settle_s=0.05, command_gap_s=0.01, timeout_s=0.5,
-            **mode), q, listeners=[rec]).start()
+    with (
+        server.VirtualLibertyServer(faults=faults, seed=9) as srv,
+        SessionRecorder(tmp_path / "s", config_toml="[config]\n") as rec,
+    ):
+        acq = AcquisitionThread(
+            lambda: LibertyDriver(
+                srv.url, raw_sink=rec.on_raw, settle_s=0.05, command_gap_s=0.01, timeout_s=0.5, **mode
+            ),
+            q,
+            listeners=[rec],
+        ).start()
         deadline = time.monotonic() + 15
         while acq.samples < 150:
             assert time.monotonic() < deadline

@@ -94,15 +94,17 @@ def test_hit_model_clamps_like_octomap_whatever_the_split() -> None:
 
 
 @settings(max_examples=30, deadline=None)
-@given(st.lists(st.tuples(*[st.floats(0.0, 4.999, allow_nan=False)] * 3), min_size=1, max_size=60),
-       st.integers(1, 20))
+@given(
+    st.lists(st.tuples(*[st.floats(0.0, 4.999, allow_nan=False)] * 3), min_size=1, max_size=60),
+    st.integers(1, 20),
+)
 def test_decay_map_splits_are_bit_identical(pts: list[tuple[float, float, float]], step: int) -> None:
     p = np.array(pts)
     a = ProbabilisticMap(SPEC, DecayModel(0.2, 0.7))
     a.update(p)
     b = ProbabilisticMap(SPEC, DecayModel(0.2, 0.7))
     for s in range(0, len(p), step):
-        b.update(p[s:s + step])
+        b.update(p[s : s + step])
     np.testing.assert_array_equal(a.logodds_q, b.logodds_q)
     assert a.occupied_flat().tolist() == b.occupied_flat().tolist()
     assert (a.logodds_q >= 0).all()

@@ -48,10 +48,10 @@ def _record(directory: Path, batch: SampleBatch, cfg: ExperimentConfig, chunk: i
 def _session(cfg: ExperimentConfig, recording: Path, rrd: Path | None, **kw) -> Session:
     p = argparse.ArgumentParser()
     add_sink_args(p)
-    out = open_output(p.parse_args(["--save", str(rrd)] if rrd else ["--headless"]),
-                      make_blueprint(cfg), None)
-    s = Session(cfg, lambda: ReplaySource(recording, speed=np.inf), RerunStreamer(cfg, out.rec),
-                **kw)
+    out = open_output(
+        p.parse_args(["--save", str(rrd)] if rrd else ["--headless"]), make_blueprint(cfg), None
+    )
+    s = Session(cfg, lambda: ReplaySource(recording, speed=np.inf), RerunStreamer(cfg, out.rec), **kw)
     s.run()
     out.shutdown()
     assert s.result.error is None, s.result.error
@@ -127,8 +127,9 @@ def test_object_pose_is_streamed_in_rerun_order_and_moves(moving) -> None:
     assert rotation_angle_deg(wfo.rotation[idx]).max() > 20.0  # it does turn
     assert np.abs(trans - wfo.translation_cm[idx]).max() < 1.0
     assert np.linalg.norm(trans - trans[0], axis=1).max() > 2.0  # and slide
-    assert "/world/object_pose" in {ch.entity_path for ch in chunks["/world/object_pose"]
-                                    if ch.is_static}  # the axes (TransformAxes3D)
+    assert "/world/object_pose" in {
+        ch.entity_path for ch in chunks["/world/object_pose"] if ch.is_static
+    }  # the axes (TransformAxes3D)
 
 
 # ---------------------------------------------------------------------------------- fusion
@@ -146,21 +147,41 @@ def bottle(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     return rec, tmp / "top.npy"
 
 
-def test_replay_with_a_cloud_streams_every_source_and_fuses(bottle, tmp_path: Path,
-                                                            capsys: pytest.CaptureFixture) -> None:
+def test_replay_with_a_cloud_streams_every_source_and_fuses(
+    bottle, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     from app.cli import main
 
     rec, cloud = bottle
     plain, fused, rrd = tmp_path / "plain.npz", tmp_path / "fused.npz", tmp_path / "f.rrd"
-    assert main(["replay", str(rec), "--speed", "max", "--headless", "--no-progress",
-                 "--export", str(plain)]) == 0
-    assert main(["replay", str(rec), "--speed", "max", "--no-progress", "--save", str(rrd),
-                 "--export", str(fused), "--fuse-cloud", str(cloud)]) == 0
+    assert (
+        main(["replay", str(rec), "--speed", "max", "--headless", "--no-progress", "--export", str(plain)])
+        == 0
+    )
+    assert (
+        main(
+            [
+                "replay",
+                str(rec),
+                "--speed",
+                "max",
+                "--no-progress",
+                "--save",
+                str(rrd),
+                "--export",
+                str(fused),
+                "--fuse-cloud",
+                str(cloud),
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert "sources (occupied cells of each local map): thumb" in out and "vision" in out
     a, b = np.load(plain), np.load(fused)
-    print(f"occupied cells: touch {int(a['occupied_count'])}, touch + top-half cloud "
-          f"{int(b['occupied_count'])}")
+    print(
+        f"occupied cells: touch {int(a['occupied_count'])}, touch + top-half cloud {int(b['occupied_count'])}"
+    )
     assert int(b["occupied_count"]) > int(a["occupied_count"]) + 100
     assert int(b["samples_used"]) == int(a["samples_used"]) > 0
     assert list(b["sources"]) == ["thumb", "index", "middle", "vision"]
@@ -211,8 +232,12 @@ def test_shape_is_measured_once_and_goes_to_summary_export_and_rerun(bottle, tmp
     assert upd[-1] == s.result.updates
     # an intermediate measurement while mapping (the first one is due at once; later ones are
     # rate-limited by wall time and load), and the final one
-    every = [u for ch in chunks["/object/fit/summary"] if not ch.is_static
-             for u in ch.to_record_batch().column("update").to_pylist()]
+    every = [
+        u
+        for ch in chunks["/object/fit/summary"]
+        if not ch.is_static
+        for u in ch.to_record_batch().column("update").to_pylist()
+    ]
     assert len(every) >= 2 and every[-1] == s.result.updates and len(set(every)) == len(every)
     got = np.asarray(verts[-1], dtype=np.float64)
     want, _ = superquadric_mesh(report.superquadric, 20)

@@ -37,16 +37,20 @@ def box_surface(size: tuple[float, float, float], n: int, rng: np.random.Generat
     return p
 
 
-def cylinder_surface(radius: float, height: float, n: int, rng: np.random.Generator,
-                     caps: bool = True) -> np.ndarray:
+def cylinder_surface(
+    radius: float, height: float, n: int, rng: np.random.Generator, caps: bool = True
+) -> np.ndarray:
     """(n, 3) points on a cylinder along z centred at 0 (side, plus caps when asked)."""
     side = 2 * np.pi * radius * height
     cap = np.pi * radius**2
     on_side = rng.random(n) < (side / (side + 2 * cap) if caps else 1.0)
     th = rng.uniform(0, 2 * np.pi, n)
     r = np.where(on_side, radius, radius * np.sqrt(rng.random(n)))
-    z = np.where(on_side, rng.uniform(-height / 2, height / 2, n),
-                 np.where(rng.random(n) < 0.5, -height / 2, height / 2))
+    z = np.where(
+        on_side,
+        rng.uniform(-height / 2, height / 2, n),
+        np.where(rng.random(n) < 0.5, -height / 2, height / 2),
+    )
     return np.stack([r * np.cos(th), r * np.sin(th), z], axis=1)
 
 
@@ -75,25 +79,35 @@ def test_principal_axes_of_a_cylinder_and_weights() -> None:
 
 def sq_surface(sq: Superquadric, n: int, rng: np.random.Generator) -> np.ndarray:
     """Points on a superquadric from random parameters (eta, omega), in its input frame."""
+
     def spow(v: np.ndarray, e: float) -> np.ndarray:
         return np.sign(v) * np.abs(v) ** e
 
     eta = rng.uniform(-np.pi / 2, np.pi / 2, n)
     om = rng.uniform(-np.pi, np.pi, n)
     a = sq.a_cm
-    q = np.stack([a[0] * spow(np.cos(eta), sq.e1) * spow(np.cos(om), sq.e2),
-                  a[1] * spow(np.cos(eta), sq.e1) * spow(np.sin(om), sq.e2),
-                  a[2] * spow(np.sin(eta), sq.e1)], axis=1)
+    q = np.stack(
+        [
+            a[0] * spow(np.cos(eta), sq.e1) * spow(np.cos(om), sq.e2),
+            a[1] * spow(np.cos(eta), sq.e1) * spow(np.sin(om), sq.e2),
+            a[2] * spow(np.sin(eta), sq.e1),
+        ],
+        axis=1,
+    )
     return q @ sq.rotation.T + sq.centre_cm
 
 
-@pytest.mark.parametrize(("a", "e1", "e2"), [
-    ((3.0, 4.0, 7.0), 1.0, 1.0),
-    ((3.3, 3.3, 7.5), 0.2, 1.0),
-    ((6.0, 4.0, 3.0), 0.3, 0.3),
-])
-def test_superquadric_fit_recovers_known_parameters(a: tuple[float, float, float], e1: float,
-                                                     e2: float) -> None:
+@pytest.mark.parametrize(
+    ("a", "e1", "e2"),
+    [
+        ((3.0, 4.0, 7.0), 1.0, 1.0),
+        ((3.3, 3.3, 7.5), 0.2, 1.0),
+        ((6.0, 4.0, 3.0), 0.3, 0.3),
+    ],
+)
+def test_superquadric_fit_recovers_known_parameters(
+    a: tuple[float, float, float], e1: float, e2: float
+) -> None:
     rng = np.random.default_rng(3)
     truth = Superquadric(np.array(a), e1, e2, np.array([30.0, 1.0, -8.0]), ROT)
     pts = sq_surface(truth, 1500, rng) + rng.normal(0.0, 0.05, (1500, 3))
@@ -203,7 +217,7 @@ def test_cluster_keeps_an_object_mapped_in_patches() -> None:
     strays = np.array([[15.0, 0.0, 0.0], [0.0, 16.0, 5.0]])
     keep = cluster_cells(np.vstack([p, strays]), np.ones(len(p) + 2), 1.0)
     assert keep[: len(p)].mean() > 0.97
-    assert not keep[len(p):].any()
+    assert not keep[len(p) :].any()
 
 
 def test_measure_from_arrays_report_fields() -> None:
@@ -237,8 +251,9 @@ def test_measure_empty_and_bad_input() -> None:
         measure(np.zeros((5, 2)), cell_cm=0.5)
 
 
-def revolution_surface(knots: list[tuple[float, float]], n: int, rng: np.random.Generator,
-                       top: bool = True) -> np.ndarray:
+def revolution_surface(
+    knots: list[tuple[float, float]], n: int, rng: np.random.Generator, top: bool = True
+) -> np.ndarray:
     """(n, 3) points on a solid of revolution standing on the table at (30, 0): side (and top cap),
     no bottom; knots (h, r) cm with h from 0 up; tracker frame (up is -Z)."""
     h_k, r_k = np.array(knots).T
@@ -286,8 +301,9 @@ def test_revolution_profile_of_a_bottle() -> None:
     ok = np.isfinite(pr.slice_radius_cm)
     truth = np.interp(h[ok], *np.array(BOTTLE).T)
     assert np.median(np.abs(pr.slice_radius_cm[ok] - truth)) < 0.3
-    solid = np.trapezoid(np.pi * np.interp(np.linspace(0, 30, 601), *np.array(BOTTLE).T) ** 2,
-                         np.linspace(0, 30, 601))
+    solid = np.trapezoid(
+        np.pi * np.interp(np.linspace(0, 30, 601), *np.array(BOTTLE).T) ** 2, np.linspace(0, 30, 601)
+    )
     assert pr.volume_cm3() == pytest.approx(solid, rel=0.1)
     with pytest.raises(MappingError, match="axis"):
         revolution_profile(cells, (0.0, 0.0, 0.0), cell_cm=0.5)

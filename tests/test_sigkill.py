@@ -69,8 +69,10 @@ def make_source_csv(path: Path, n: int) -> np.ndarray:
     rng = np.random.default_rng(7)
     t = np.arange(n) / 600.0
     xyz = rng.normal(25, 8, (n, 3)).astype(np.float32).astype(np.float64)
-    lines = [f"{ti!r},{i % 3 + 1},{x!r},{y!r},{z!r}\n"
-             for i, (ti, (x, y, z)) in enumerate(zip(t.tolist(), xyz.tolist(), strict=True))]
+    lines = [
+        f"{ti!r},{i % 3 + 1},{x!r},{y!r},{z!r}\n"
+        for i, (ti, (x, y, z)) in enumerate(zip(t.tolist(), xyz.tolist(), strict=True))
+    ]
     path.write_text("time_s,sensor,x_cm,y_cm,z_cm\n" + "".join(lines))
     return xyz
 
@@ -78,8 +80,13 @@ def make_source_csv(path: Path, n: int) -> np.ndarray:
 def run_and_kill(args: list[str], min_rows: int, deadline_s: float = 20.0, child: str = CHILD) -> int:
     """Start the child, wait until it reports `min_rows` written, SIGKILL it; last reported count."""
     env = {**os.environ, "PYTHONPATH": str(REPO)}
-    proc = subprocess.Popen([sys.executable, "-c", child, *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, env=env, cwd=REPO)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", child, *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        env=env,
+        cwd=REPO,
+    )
     assert proc.stdout is not None
     sel = selectors.DefaultSelector()
     sel.register(proc.stdout, selectors.EVENT_READ)

@@ -25,10 +25,23 @@ from app.streaming import (
 from devices.samples import DeviceEvent, SampleBatch
 
 ISSUE4_PATHS = {
-    "/world", "/world/workspace", "/world/fingers/thumb", "/world/fingers/index",
-    "/world/fingers/middle", "/world/map/occupied", "/world/centroid", "/world/centroid_path",
-    "/object", "/object/occupied", "/object/shell", "/plots/occupied_cells", "/plots/samples",
-    "/plots/centroid/x", "/plots/centroid/y", "/plots/centroid/z", "/log",
+    "/world",
+    "/world/workspace",
+    "/world/fingers/thumb",
+    "/world/fingers/index",
+    "/world/fingers/middle",
+    "/world/map/occupied",
+    "/world/centroid",
+    "/world/centroid_path",
+    "/object",
+    "/object/occupied",
+    "/object/shell",
+    "/plots/occupied_cells",
+    "/plots/samples",
+    "/plots/centroid/x",
+    "/plots/centroid/y",
+    "/plots/centroid/z",
+    "/log",
 }
 
 
@@ -45,8 +58,9 @@ def _chunks(path: Path) -> dict[str, list]:
     return out
 
 
-def _synthetic_session(streamer: RerunStreamer, n_updates: int, rate_hz: float = 45.0,
-                       seed: int = 0) -> list[MapSnapshot]:
+def _synthetic_session(
+    streamer: RerunStreamer, n_updates: int, rate_hz: float = 45.0, seed: int = 0
+) -> list[MapSnapshot]:
     rng = np.random.default_rng(seed)
     snaps = []
     streamer.log_static()
@@ -62,11 +76,15 @@ def _synthetic_session(streamer: RerunStreamer, n_updates: int, rate_hz: float =
         theta = np.linspace(0.1, 3.0, 4)
         verts = np.stack([np.cos(theta), np.sin(theta), theta], axis=1).astype(np.float32)
         snap = MapSnapshot(
-            update=u, t_s=float(u), occupied_ws_cm=rng.uniform(10, 20, size=(m, 3)),
+            update=u,
+            t_s=float(u),
+            occupied_ws_cm=rng.uniform(10, 20, size=(m, 3)),
             occupied_probability=rng.uniform(0.7, 1.0, size=m),
             centroid_ws_cm=np.array([17.5, 17.5, 25.0]) + 0.1 * u,
-            samples_total=per * u, samples_received=per * u,
-            shell_vertices_cm=verts, shell_triangles=np.array([[0, 1, 2], [1, 2, 3]]),
+            samples_total=per * u,
+            samples_received=per * u,
+            shell_vertices_cm=verts,
+            shell_triangles=np.array([[0, 1, 2], [1, 2, 3]]),
         )
         streamer.log_update(snap)
         snaps.append(snap)
@@ -81,8 +99,9 @@ def test_every_entity_path_and_both_timelines(tmp_path: Path) -> None:
         streamer = RerunStreamer(cfg, out.rec, flush_s=1e9, flush_rows=10_000)
         snaps = _synthetic_session(streamer, n_updates=4)
         streamer.log_source_map("thumb", 4.0, 4, np.array([[1.0, 2.0, 3.0]]), np.array([0.9]))
-        streamer.log_object_pose(np.array([0.0, 1.0]), np.zeros((2, 3)),
-                                 np.array([[1.0, 0, 0, 0], [0.0, 0, 0, 1]]))
+        streamer.log_object_pose(
+            np.array([0.0, 1.0]), np.zeros((2, 3)), np.array([[1.0, 0, 0, 0], [0.0, 0, 0, 1]])
+        )
         streamer.close()
     chunks = _chunks(rrd)
     assert set(chunks) >= ISSUE4_PATHS
@@ -105,8 +124,11 @@ def test_every_entity_path_and_both_timelines(tmp_path: Path) -> None:
     col = last.to_record_batch().column("Boxes3D:centers").to_pylist()
     assert len(col[-1]) == snaps[-1].occupied_count
     # the centroid path is incremental: one new two-point segment per update after the first
-    path_rows = [r for ch in chunks["/world/centroid_path"]
-                 for r in ch.to_record_batch().column("LineStrips3D:strips").to_pylist()]
+    path_rows = [
+        r
+        for ch in chunks["/world/centroid_path"]
+        for r in ch.to_record_batch().column("LineStrips3D:strips").to_pylist()
+    ]
     assert len(path_rows) == len(snaps) - 1
     assert all(len(r) == 1 and len(r[0]) == 2 for r in path_rows)
     # the blueprint travels with the recording
@@ -124,8 +146,9 @@ def test_text_log_levels_and_messages(tmp_path: Path) -> None:
     rows = []
     for ch in _chunks(rrd)["/log"]:
         rb = ch.to_record_batch()
-        rows += list(zip(rb.column("TextLog:text").to_pylist(),
-                         rb.column("TextLog:level").to_pylist(), strict=True))
+        rows += list(
+            zip(rb.column("TextLog:text").to_pylist(), rb.column("TextLog:level").to_pylist(), strict=True)
+        )
     flat = [(t[0], lv[0]) for t, lv in rows]
     assert ("[identity] Liberty 240/8", "INFO") in flat
     assert ("[link_lost] socket closed", "ERROR") in flat
@@ -170,8 +193,7 @@ def test_no_display_saves_into_session_dir(tmp_path: Path, monkeypatch: pytest.M
 
 def test_save_needs_rrd_suffix(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match=r"\.rrd"):
-        open_output(_args("--save", str(tmp_path / "x.txt")), make_blueprint(ExperimentConfig()),
-                    None)
+        open_output(_args("--save", str(tmp_path / "x.txt")), make_blueprint(ExperimentConfig()), None)
 
 
 def test_probability_colours_ramp() -> None:
@@ -202,8 +224,11 @@ def test_blueprint_trails_for_each_finger_and_time_panel(tmp_path: Path) -> None
 
 def test_serve_prints_a_working_web_viewer_address(tmp_path: Path) -> None:
     rrd = tmp_path / "served.rrd"
-    out = open_output(_args("--serve", "--grpc-port", "0", "--web-port", "0", "--save", str(rrd)),
-                      make_blueprint(ExperimentConfig()), None)
+    out = open_output(
+        _args("--serve", "--grpc-port", "0", "--web-port", "0", "--save", str(rrd)),
+        make_blueprint(ExperimentConfig()),
+        None,
+    )
     try:
         assert out.web_url is not None and out.serving
         assert any(out.web_url in m for m in out.messages)
@@ -225,8 +250,11 @@ def test_object_pose_goes_out_as_x_y_z_w(tmp_path: Path) -> None:
     with open_output(_args("--save", str(rrd)), make_blueprint(cfg), None) as out:
         s = RerunStreamer(cfg, out.rec)
         s.log_static()
-        s.log_object_pose(np.array([0.0, 0.5]), np.array([[0.0, 0.0, 0.0], [1.0, 2.0, 3.0]]),
-                          np.array([[1.0, 0.0, 0.0, 0.0], [h, 0.0, 0.0, h]]))
+        s.log_object_pose(
+            np.array([0.0, 0.5]),
+            np.array([[0.0, 0.0, 0.0], [1.0, 2.0, 3.0]]),
+            np.array([[1.0, 0.0, 0.0, 0.0], [h, 0.0, 0.0, h]]),
+        )
         s.close()
     chunks = _chunks(rrd)
     assert any(ch.is_static for ch in chunks["/world/object_pose"])  # the axes

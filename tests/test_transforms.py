@@ -35,6 +35,7 @@ S = np.sqrt(0.5)
 
 # ----------------------------------------------------------------------------- hand-worked Euler cases
 
+
 def test_azimuth_90_maps_x_to_y() -> None:
     r = rotation_from_euler_deg([90.0, 0.0, 0.0])
     np.testing.assert_allclose(r @ X, Y, atol=1e-12)
@@ -88,8 +89,9 @@ def test_euler_matches_scipy_intrinsic_zyx() -> None:
 
 
 def test_euler_from_rotation_hand_case() -> None:
-    np.testing.assert_allclose(euler_deg_from_rotation(rotation_from_euler_deg([30, -20, 110])),
-                               [30, -20, 110], atol=1e-9)
+    np.testing.assert_allclose(
+        euler_deg_from_rotation(rotation_from_euler_deg([30, -20, 110])), [30, -20, 110], atol=1e-9
+    )
 
 
 def test_gimbal_lock_keeps_the_rotation() -> None:
@@ -103,6 +105,7 @@ def test_gimbal_lock_keeps_the_rotation() -> None:
 
 # ----------------------------------------------------------------------------- quaternions
 
+
 def test_quaternion_90_about_z() -> None:
     q = np.array([S, 0.0, 0.0, S])
     np.testing.assert_allclose(rotation_from_quat_wxyz(q) @ X, Y, atol=1e-12)
@@ -110,8 +113,9 @@ def test_quaternion_90_about_z() -> None:
 
 
 def test_quaternion_180_about_x_and_identity() -> None:
-    np.testing.assert_allclose(rotation_from_quat_wxyz([0.0, 1.0, 0.0, 0.0]), np.diag([1.0, -1, -1]),
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        rotation_from_quat_wxyz([0.0, 1.0, 0.0, 0.0]), np.diag([1.0, -1, -1]), atol=1e-12
+    )
     np.testing.assert_allclose(rotation_from_quat_wxyz([1.0, 0, 0, 0]), np.eye(3))
     np.testing.assert_allclose(quat_wxyz_from_rotation(np.diag([1.0, -1, -1])), [0, 1, 0, 0], atol=1e-12)
 
@@ -129,8 +133,9 @@ def test_rerun_order_is_xyzw() -> None:
     np.testing.assert_array_equal(quat_wxyz_to_xyzw([[1.0, 2.0, 3.0, 4.0]]), [[2.0, 3.0, 4.0, 1.0]])
     np.testing.assert_array_equal(quat_wxyz_from_xyzw([2.0, 3.0, 4.0, 1.0]), [1.0, 2.0, 3.0, 4.0])
     # the xyzw of a turn about Z has w last and z third
-    np.testing.assert_allclose(quat_xyzw_from_wxyz(quat_wxyz_from_euler_deg([90.0, 0, 0])),
-                               [0, 0, S, S], atol=1e-12)
+    np.testing.assert_allclose(
+        quat_xyzw_from_wxyz(quat_wxyz_from_euler_deg([90.0, 0, 0])), [0, 0, S, S], atol=1e-12
+    )
 
 
 def test_rerun_accepts_our_xyzw_as_the_same_rotation() -> None:
@@ -172,6 +177,7 @@ def test_stacks_keep_their_shape() -> None:
 
 # ----------------------------------------------------------------------------- validation
 
+
 def test_slightly_off_unit_quaternion_is_normalised() -> None:
     q = normalize_quat_wxyz([1.0004, 0.0, 0.0, 0.0])
     np.testing.assert_allclose(q, [1.0, 0, 0, 0])
@@ -194,6 +200,7 @@ def test_bad_shapes_and_values_are_errors() -> None:
 
 
 # ----------------------------------------------------------------------------- poses
+
 
 def test_pose_apply_inverse_and_compose() -> None:
     a = Pose.from_euler_deg([90.0, 0, 0], [1.0, 2.0, 3.0])

@@ -45,11 +45,11 @@ def split_binary(buf: bytes) -> list[tuple[int, int, int, bytes]]:
     out = []
     i = 0
     while i < len(buf):
-        assert buf[i:i + 2] == b"LY", f"no LY header at byte {i}: {buf[i:i + 10]!r}"
-        st, cmd, err, reserved = buf[i + 2:i + 6]
+        assert buf[i : i + 2] == b"LY", f"no LY header at byte {i}: {buf[i : i + 10]!r}"
+        st, cmd, err, reserved = buf[i + 2 : i + 6]
         assert reserved == 0
         (size,) = struct.unpack_from("<h", buf, i + 6)
-        out.append((st, cmd, err, buf[i + 8:i + 8 + size]))
+        out.append((st, cmd, err, buf[i + 8 : i + 8 + size]))
         i += 8 + size
     assert i == len(buf)
     return out
@@ -68,15 +68,25 @@ def dev(clock: FakeClock) -> VirtualLiberty:
 
 
 def test_encoder_reproduces_the_pages_worked_example() -> None:
-    v = _ItemValues(position=np.array([16.082, -0.387, 0.713]),
-                    euler=np.array([3.051, 1.126, -0.674]), quat=(1.0, 0.0, 0.0, 0.0),
-                    dircos=(1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0), timestamp_ms=0,
-                    frame=0, stylus=0, distortion=0, sync=0)
-    page = bytes.fromhex("4c 59 01 43 00 00 1a 00  f0 a7 80 41  dd 24 c6 be  2b 87 36 3f"
-                         "96 43 43 40  c5 20 90 3f  44 8b 2c bf  0d 0a")
+    v = _ItemValues(
+        position=np.array([16.082, -0.387, 0.713]),
+        euler=np.array([3.051, 1.126, -0.674]),
+        quat=(1.0, 0.0, 0.0, 0.0),
+        dircos=(1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0),
+        timestamp_ms=0,
+        frame=0,
+        stylus=0,
+        distortion=0,
+        sync=0,
+    )
+    page = bytes.fromhex(
+        "4c 59 01 43 00 00 1a 00  f0 a7 80 41  dd 24 c6 be  2b 87 36 3f"
+        "96 43 43 40  c5 20 90 3f  44 8b 2c bf  0d 0a"
+    )
     assert encode_record(1, ord("C"), 0, (2, 4, 1), v, True) == page
     assert encode_record(1, ord("C"), 0, (2, 4, 1), v, False) == (
-        b"01    16.082   -0.387    0.713    3.051    1.126   -0.674 \r\n")
+        b"01    16.082   -0.387    0.713    3.051    1.126   -0.674 \r\n"
+    )
 
 
 def test_power_up_ascii_record_like_the_page(dev: VirtualLiberty, clock: FakeClock) -> None:
@@ -99,8 +109,7 @@ def test_binary_records_in_centimetres_with_headers(dev: VirtualLiberty, clock: 
     clock.t += 2.0
     dev.write(b"P")
     recs = split_binary(drain(dev))
-    assert [(r[0], r[1], r[2]) for r in recs] == [(1, ord("P"), 0), (2, ord("P"), 0),
-                                                  (3, ord("P"), 0)]
+    assert [(r[0], r[1], r[2]) for r in recs] == [(1, ord("P"), 0), (2, ord("P"), 0), (3, ord("P"), 0)]
     truth = dev.truth_at(np.array([2.0]))
     for st, _, _, body in recs:
         assert len(body) == 12 + 12 + 4 + 4 + 2
@@ -109,8 +118,7 @@ def test_binary_records_in_centimetres_with_headers(dev: VirtualLiberty, clock: 
         ts, frame = struct.unpack_from("<II", body, 24)
         assert body[-2:] == b"\r\n"
         np.testing.assert_allclose(pos, truth[st][0][0], atol=1e-4)
-        np.testing.assert_allclose(euler_deg_to_matrix([az, el, roll]), truth[st][1][0],
-                                   atol=1e-5)
+        np.testing.assert_allclose(euler_deg_to_matrix([az, el, roll]), truth[st][1][0], atol=1e-5)
         assert ts == 2000 and frame == 480
 
 
@@ -119,8 +127,14 @@ def test_queries_answered_in_ascii_and_binary(dev: VirtualLiberty) -> None:
     assert drain(dev) == b"00F  0\r\n"
     dev.write(b"U\rR\rO1\rH2\r\x150\r\x05\r")
     out = drain(dev).split(b"\r\n")
-    assert out[:6] == [b"00U  0", b"00R  4", b"01O  2,4,1", b"02H  1.000,0.000,0.000",
-                       b"00u  " + str((0b111 << 16) | 0b111).encode(), b"00e  0"]
+    assert out[:6] == [
+        b"00U  0",
+        b"00R  4",
+        b"01O  2,4,1",
+        b"02H  1.000,0.000,0.000",
+        b"00u  " + str((0b111 << 16) | 0b111).encode(),
+        b"00e  0",
+    ]
     dev.write(b"\x16\r")
     who = drain(dev)
     assert who.startswith(b"00v  Polhemus LIBERTY") and who.count(b"\r\n") >= 3
@@ -138,7 +152,11 @@ def test_errors_on_bare_cr_and_bad_commands(dev: VirtualLiberty) -> None:
     assert drain(dev) == b"Invalid Command\r\n"
     dev.write(b"Z\rF7\rR2\rO99,2\r")
     assert drain(dev).split(b"\r\n")[:4] == [
-        b"Invalid Command", b"Invalid Parameter", b"Invalid Parameter", b"Invalid Station"]
+        b"Invalid Command",
+        b"Invalid Parameter",
+        b"Invalid Parameter",
+        b"Invalid Station",
+    ]
     dev.write(b"F1\r\r")
     [(st, _, err, body)] = split_binary(drain(dev))
     assert st == 0 and err == 1 and body == b"Invalid Command"
@@ -150,7 +168,10 @@ def test_set_commands_are_silent_and_take_effect(dev: VirtualLiberty, clock: Fak
     assert drain(dev) == b""
     dev.write(b"H1\rR\r\x150\r")
     assert drain(dev).split(b"\r\n")[:3] == [
-        b"01H  0.000,0.000,-1.000", b"00R  3", b"00u  " + str((0b111 << 16) | 0b101).encode()]
+        b"01H  0.000,0.000,-1.000",
+        b"00R  3",
+        b"00u  " + str((0b111 << 16) | 0b101).encode(),
+    ]
     dev.write(b"P")
     assert [int(s) for s, _, _ in ASCII_241.findall(drain(dev))] == [1, 3]  # 2 is off
     dev.write(b"\x151,0\r\x153,0\rP")
@@ -194,8 +215,7 @@ def test_output_backlog_of_a_host_that_stops_reading_stays_bounded(clock: FakeCl
     assert abs(len(frames) - 240) <= 1 and np.all(np.diff(frames) == 1)
 
 
-def test_frame_count_advances_in_polled_mode_and_q0_resets_it(dev: VirtualLiberty,
-                                                               clock: FakeClock) -> None:
+def test_frame_count_advances_in_polled_mode_and_q0_resets_it(dev: VirtualLiberty, clock: FakeClock) -> None:
     dev.write(b"F1\rO*,8,9\r")
 
     def poll() -> tuple[int, int]:
@@ -225,8 +245,7 @@ def test_a_session_begins_with_the_reach_from_outside(clock: FakeClock) -> None:
     assert np.all(np.abs(start[:, 1]) > 17.5)  # outside the default workspace (y)
 
 
-def test_soft_reboot_goes_busy_then_back_to_power_up_defaults(dev: VirtualLiberty,
-                                                              clock: FakeClock) -> None:
+def test_soft_reboot_goes_busy_then_back_to_power_up_defaults(dev: VirtualLiberty, clock: FakeClock) -> None:
     dev.write(b"F1\rU1\rC\r")
     clock.t += 0.5
     assert drain(dev)
@@ -260,9 +279,13 @@ def test_reference_station_reports_the_objects_pose(clock: FakeClock) -> None:
         euler = struct.unpack_from("<3f", body, 28)
         r_true = d.truth_at(np.array([k + 1.0]))[4][1][0]
         # quaternion (scalar first) -> matrix, written out for the check
-        q = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                      [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                      [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+        q = np.array(
+            [
+                [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+            ]
+        )
         err = np.degrees(np.arccos(np.clip((np.trace(q.T @ r_true) - 1) / 2, -1, 1)))
         assert err < 1.0  # tracker orientation noise ~0.15 deg
         np.testing.assert_allclose(euler_deg_to_matrix(euler), q, atol=1e-4)
@@ -333,8 +356,7 @@ def test_tcp_server_with_a_plain_socket() -> None:
         with socket.create_connection((srv.host, srv.port), timeout=0.5) as s:
             assert recv_until(s, lambda b: b.endswith(BANNER)) == BANNER
             s.sendall(b"\x16\r")
-            assert recv_until(s, lambda b: b.count(b"\r\n") >= 5).startswith(
-                b"00v  Polhemus LIBERTY")
+            assert recv_until(s, lambda b: b.count(b"\r\n") >= 5).startswith(b"00v  Polhemus LIBERTY")
             s.sendall(b"F1\rU1\rO*,2,9,1\rC\r")
             buf = recv_until(s, lambda b: len(b) >= 26 * 3 * 40)
             assert buf[:3] == b"LY\x01"
@@ -395,9 +417,23 @@ def test_simulate_command_serves_until_terminated() -> None:
     import sys
 
     proc = subprocess.Popen(
-        [sys.executable, "-m", "app", "simulate", "--listen", "127.0.0.1:0", "--object", "box",
-         "--speed", "5", "--contact"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        [
+            sys.executable,
+            "-m",
+            "app",
+            "simulate",
+            "--listen",
+            "127.0.0.1:0",
+            "--object",
+            "box",
+            "--speed",
+            "5",
+            "--contact",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         url = proc.stdout.readline().strip()  # type: ignore[union-attr]
         assert url.startswith("socket://127.0.0.1:")

@@ -41,13 +41,15 @@ def test_bottle_dimensions_like_the_seeds_wine_bottle() -> None:
 
 def test_hand_worked_signed_distances() -> None:
     b = get_object("bottle")
-    pts = np.array([
-        [30.0, 0.0, -10.0],   # on the axis in the body: 3.75 cm to the side
-        [30.0, 5.75, -10.0],  # 2 cm outside the body
-        [30.0, 0.0, 1.0],     # 1 cm under the table, below the base centre
-        [30.0, 0.0, -31.0],   # 1 cm above the top disc
-        [30.0, 3.4, -26.0],   # beside the neck: 3.4 - 1.4 = 2 cm
-    ])
+    pts = np.array(
+        [
+            [30.0, 0.0, -10.0],  # on the axis in the body: 3.75 cm to the side
+            [30.0, 5.75, -10.0],  # 2 cm outside the body
+            [30.0, 0.0, 1.0],  # 1 cm under the table, below the base centre
+            [30.0, 0.0, -31.0],  # 1 cm above the top disc
+            [30.0, 3.4, -26.0],  # beside the neck: 3.4 - 1.4 = 2 cm
+        ]
+    )
     np.testing.assert_allclose(b.signed_distance(pts), [-3.75, 2.0, 1.0, 1.0, 2.0], atol=1e-9)
     np.testing.assert_array_equal(b.contains(pts), [True, False, False, False, False])
     s = get_object("sphere")
@@ -196,8 +198,9 @@ def test_moving_object_keeps_the_object_frame_paths() -> None:
     ref_pos, ref_rot = world_m[4]
     ref_back = np.einsum("nji,nj->ni", r, ref_pos - tr)
     np.testing.assert_allclose(ref_back, np.broadcast_to(ref_back[0], ref_back.shape), atol=1e-9)
-    np.testing.assert_allclose(np.einsum("nji,njk->nik", r, ref_rot),
-                               np.broadcast_to(ref_rot[0], ref_rot.shape), atol=1e-9)
+    np.testing.assert_allclose(
+        np.einsum("nji,njk->nik", r, ref_rot), np.broadcast_to(ref_rot[0], ref_rot.shape), atol=1e-9
+    )
 
 
 def test_motion_keeps_the_base_on_or_above_the_table() -> None:
@@ -206,7 +209,8 @@ def test_motion_keeps_the_base_on_or_above_the_table() -> None:
     t = np.arange(0.0, 120.0, 0.5)
     r, tr = m.pose_at(t)
     rim = obj.base_centre_cm + 3.75 * np.stack(
-        [np.cos(a := np.linspace(0, 2 * np.pi, 36)), np.sin(a), np.zeros_like(a)], axis=1)
+        [np.cos(a := np.linspace(0, 2 * np.pi, 36)), np.sin(a), np.zeros_like(a)], axis=1
+    )
     z = np.einsum("nij,kj->nki", r, rim)[..., 2] + tr[:, None, 2]
     assert z.max() < 1e-6  # +Z is down: nothing sinks into the table
 
@@ -215,10 +219,10 @@ def test_rotation_conversions_on_hand_worked_cases() -> None:
     # azimuth 90 deg: x axis goes to +Y
     r = euler_deg_to_matrix([90.0, 0.0, 0.0])
     np.testing.assert_allclose(r @ [1, 0, 0], [0, 1, 0], atol=1e-12)
-    np.testing.assert_allclose(matrix_to_quat_wxyz(r), [math.cos(math.pi / 4), 0, 0,
-                                                        math.sin(math.pi / 4)], atol=1e-12)
+    np.testing.assert_allclose(
+        matrix_to_quat_wxyz(r), [math.cos(math.pi / 4), 0, 0, math.sin(math.pi / 4)], atol=1e-12
+    )
     # elevation 90 deg about Y: x axis goes to -Z (up)
-    np.testing.assert_allclose(euler_deg_to_matrix([0.0, 90.0, 0.0]) @ [1, 0, 0], [0, 0, -1],
-                               atol=1e-12)
+    np.testing.assert_allclose(euler_deg_to_matrix([0.0, 90.0, 0.0]) @ [1, 0, 0], [0, 0, -1], atol=1e-12)
     e = np.array([[30.0, -10.0, 5.0], [-120.0, 45.0, 170.0]])
     np.testing.assert_allclose(matrix_to_euler_deg(euler_deg_to_matrix(e)), e, atol=1e-9)

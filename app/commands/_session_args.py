@@ -26,33 +26,57 @@ from app.streaming import RerunStreamer, make_blueprint
 RECORDINGS_ROOT = Path("recordings")
 
 
-def add_session_args(parser: argparse.ArgumentParser, *, seconds_default: float | None = None
-                     ) -> None:
+def add_session_args(parser: argparse.ArgumentParser, *, seconds_default: float | None = None) -> None:
     """--config, --origin, --interval, --sensor-model, --threshold, --seconds, --export, --record,
     --fuse-cloud, --per-finger-maps, --no-progress and the sinks."""
     g = parser.add_argument_group("session")
     g.add_argument("--config", metavar="F.toml", type=Path, help="experiment config (TOML)")
-    g.add_argument("--origin", metavar="X,Y,Z",
-                   help="workspace minimum corner in tracker cm (overrides the config)")
-    g.add_argument("--interval", metavar="S", type=float,
-                   help="map update period in device seconds (default: config, 1 s; the seed: 15)")
-    g.add_argument("--sensor-model", choices=("paper", "decay", "hit"),
-                   help="sensor model (default: config, paper = the seed's)")
-    g.add_argument("--threshold", type=float, metavar="P",
-                   help="occupancy threshold, 0.5 < P < 1 (default: config, 0.7)")
-    g.add_argument("--seconds", metavar="N", type=float, default=seconds_default,
-                   help="stop after N seconds of device time"
-                        + (f" (default {seconds_default:g})" if seconds_default else ""))
-    g.add_argument("--export", metavar="OUT.npz", type=Path,
-                   help="write the final map (npz layout of `graspmap map`)")
-    g.add_argument("--record", metavar="DIR", type=Path,
-                   help="session directory to write (default: a new one under recordings/)")
-    g.add_argument("--fuse-cloud", metavar="CLOUD", type=Path,
-                   help="fuse a depth-camera cloud (PLY or .npy, cm; camera pose from the config) "
-                        "with touch: local maps per finger + vision, the fused map is exported")
-    g.add_argument("--per-finger-maps", action="store_true",
-                   help="keep and stream a local map per finger (world/map/sources/<name>) "
-                        "even without --fuse-cloud")
+    g.add_argument(
+        "--origin", metavar="X,Y,Z", help="workspace minimum corner in tracker cm (overrides the config)"
+    )
+    g.add_argument(
+        "--interval",
+        metavar="S",
+        type=float,
+        help="map update period in device seconds (default: config, 1 s; the seed: 15)",
+    )
+    g.add_argument(
+        "--sensor-model",
+        choices=("paper", "decay", "hit"),
+        help="sensor model (default: config, paper = the seed's)",
+    )
+    g.add_argument(
+        "--threshold", type=float, metavar="P", help="occupancy threshold, 0.5 < P < 1 (default: config, 0.7)"
+    )
+    g.add_argument(
+        "--seconds",
+        metavar="N",
+        type=float,
+        default=seconds_default,
+        help="stop after N seconds of device time"
+        + (f" (default {seconds_default:g})" if seconds_default else ""),
+    )
+    g.add_argument(
+        "--export", metavar="OUT.npz", type=Path, help="write the final map (npz layout of `graspmap map`)"
+    )
+    g.add_argument(
+        "--record",
+        metavar="DIR",
+        type=Path,
+        help="session directory to write (default: a new one under recordings/)",
+    )
+    g.add_argument(
+        "--fuse-cloud",
+        metavar="CLOUD",
+        type=Path,
+        help="fuse a depth-camera cloud (PLY or .npy, cm; camera pose from the config) "
+        "with touch: local maps per finger + vision, the fused map is exported",
+    )
+    g.add_argument(
+        "--per-finger-maps",
+        action="store_true",
+        help="keep and stream a local map per finger (world/map/sources/<name>) even without --fuse-cloud",
+    )
     g.add_argument("--no-progress", action="store_true", help="no progress line on stderr")
     add_sink_args(parser)
 
@@ -60,9 +84,12 @@ def add_session_args(parser: argparse.ArgumentParser, *, seconds_default: float 
 def session_config(args: argparse.Namespace, **overrides: Any) -> ExperimentConfig:
     """Defaults < --config file < --origin/--interval/--sensor-model/--threshold < `overrides`
     (None values ignored)."""
-    flags: dict[str, Any] = {"origin_cm": args.origin, "interval_s": args.interval,
-                             "sensor_model": getattr(args, "sensor_model", None),
-                             "threshold": getattr(args, "threshold", None)}
+    flags: dict[str, Any] = {
+        "origin_cm": args.origin,
+        "interval_s": args.interval,
+        "sensor_model": getattr(args, "sensor_model", None),
+        "threshold": getattr(args, "threshold", None),
+    }
     flags.update(overrides)
     return load_config(args.config, flags)
 
@@ -87,8 +114,10 @@ class ProgressLine:
         self._width = 0
 
     def __call__(self, p: Progress) -> None:
-        text = (f"{p.elapsed_s:7.1f} s  device {p.sensor_s:7.1f} s  {p.samples_per_s:6.0f} samples/s"
-                f"  {p.occupied:6d} cells  update {p.updates:5d}  queue {p.queue_depth}")
+        text = (
+            f"{p.elapsed_s:7.1f} s  device {p.sensor_s:7.1f} s  {p.samples_per_s:6.0f} samples/s"
+            f"  {p.occupied:6d} cells  update {p.updates:5d}  queue {p.queue_depth}"
+        )
         if self.tty:
             pad = max(0, self._width - len(text))
             self.stream.write("\r" + text + " " * pad)
@@ -106,12 +135,12 @@ class ProgressLine:
             self.stream.flush()
 
 
-def format_summary(name: str, res: SessionResult, cfg: ExperimentConfig,
-                   rrd: Path | None) -> str:
+def format_summary(name: str, res: SessionResult, cfg: ExperimentConfig, rrd: Path | None) -> str:
     """The end-of-session summary printed by a command."""
     c = res.centroid_ws_cm
-    centroid = ("none" if not np.all(np.isfinite(c))
-                else f"({c[0]:.2f}, {c[1]:.2f}, {c[2]:.2f}) cm workspace frame")
+    centroid = (
+        "none" if not np.all(np.isfinite(c)) else f"({c[0]:.2f}, {c[1]:.2f}, {c[2]:.2f}) cm workspace frame"
+    )
     lines = [
         f"graspmap {name}: session ended ({res.ended_by or 'end'}) after {res.sensor_s:.1f} s device "
         f"time, {res.wall_s:.1f} s wall",
@@ -120,12 +149,15 @@ def format_summary(name: str, res: SessionResult, cfg: ExperimentConfig,
         + (f", dropped {res.dropped}" if res.dropped else ""),
         f"  updates: {res.updates} (every {cfg.interval_s:g} s)",
         f"  occupied cells: {res.occupied_count} (P >= {cfg.threshold:g}, model {cfg.sensor_model}"
-        + (", fused" if res.sources else "") + ")",
+        + (", fused" if res.sources else "")
+        + ")",
         f"  centroid: {centroid}",
     ]
     if res.sources:
-        lines.append("  sources (occupied cells of each local map): "
-                     + ", ".join(f"{k} {v}" for k, v in res.sources.items()))
+        lines.append(
+            "  sources (occupied cells of each local map): "
+            + ", ".join(f"{k} {v}" for k, v in res.sources.items())
+        )
     if res.shape is not None:
         lines += [f"  {line}" for line in res.shape.summary_lines()]
     if res.identity:
@@ -176,11 +208,18 @@ def run_session(
             print(f"graspmap {name}: {line}", file=sys.stderr)
         progress = None if args.no_progress else ProgressLine()
         stop = threading.Event()
-        session = Session(cfg, make_source(recorder), RerunStreamer(cfg, output.rec),
-                          recorder=recorder, seconds=seconds if seconds is not None else args.seconds,
-                          export=args.export, progress=progress, stop_event=stop,
-                          fuse_cloud=getattr(args, "fuse_cloud", None),
-                          per_finger_maps=bool(getattr(args, "per_finger_maps", False)))
+        session = Session(
+            cfg,
+            make_source(recorder),
+            RerunStreamer(cfg, output.rec),
+            recorder=recorder,
+            seconds=seconds if seconds is not None else args.seconds,
+            export=args.export,
+            progress=progress,
+            stop_event=stop,
+            fuse_cloud=getattr(args, "fuse_cloud", None),
+            per_finger_maps=bool(getattr(args, "per_finger_maps", False)),
+        )
     except BaseException:
         # nothing ran yet: leave no open recording or stream behind
         if recorder is not None:
@@ -199,11 +238,13 @@ def run_session(
     if res.error is not None:
         known = isinstance(res.error, KNOWN_ERRORS)
         kind = "" if known else f"{type(res.error).__name__}: "
-        print(f"graspmap {name}: error: the session was ended by {kind}{res.error} "
-              f"(what was acquired is saved)", file=sys.stderr)
+        print(
+            f"graspmap {name}: error: the session was ended by {kind}{res.error} "
+            f"(what was acquired is saved)",
+            file=sys.stderr,
+        )
     if output.serving and res.error is None:
-        print(f"graspmap {name}: still serving {output.web_url} - press Ctrl-C to quit",
-              file=sys.stderr)
+        print(f"graspmap {name}: still serving {output.web_url} - press Ctrl-C to quit", file=sys.stderr)
         with contextlib.suppress(KeyboardInterrupt):
             _wait_forever(stop)
     _restore_sigterm(previous)
@@ -244,5 +285,12 @@ def parse_speed(text: str) -> float:
     return v
 
 
-__all__ = ["ConfigError", "ProgressLine", "add_session_args", "format_summary", "parse_speed",
-           "run_session", "session_config"]
+__all__ = [
+    "ConfigError",
+    "ProgressLine",
+    "add_session_args",
+    "format_summary",
+    "parse_speed",
+    "run_session",
+    "session_config",
+]

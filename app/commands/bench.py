@@ -11,12 +11,26 @@ from typing import Any
 
 from app.config import ConfigError
 
-FULL = {"sizes": "1e6,1e7,1e8", "loop_samples": 200_000, "grid_samples": 2_000_000,
-        "octomap_samples": 1_000_000, "e2e_samples": 1_000_000, "repeat": 3,
-        "load_rows": 2_600_000, "replay_samples": 1_000_000}
-QUICK = {"sizes": "1e5,1e6", "loop_samples": 20_000, "grid_samples": 200_000,
-         "octomap_samples": 100_000, "e2e_samples": 200_000, "repeat": 1,
-         "load_rows": 200_000, "replay_samples": 100_000}
+FULL = {
+    "sizes": "1e6,1e7,1e8",
+    "loop_samples": 200_000,
+    "grid_samples": 2_000_000,
+    "octomap_samples": 1_000_000,
+    "e2e_samples": 1_000_000,
+    "repeat": 3,
+    "load_rows": 2_600_000,
+    "replay_samples": 1_000_000,
+}
+QUICK = {
+    "sizes": "1e5,1e6",
+    "loop_samples": 20_000,
+    "grid_samples": 200_000,
+    "octomap_samples": 100_000,
+    "e2e_samples": 200_000,
+    "repeat": 1,
+    "load_rows": 200_000,
+    "replay_samples": 100_000,
+}
 
 
 def _count(name: str, text: str) -> int:
@@ -32,25 +46,32 @@ def _count(name: str, text: str) -> int:
 def add_parser(subparsers: Any) -> None:
     """Register `graspmap bench`."""
     p = subparsers.add_parser(
-        "bench", help="measure the map update speed",
+        "bench",
+        help="measure the map update speed",
         description="Samples per second of the paper update, a Python loop, grids, OctoMap, "
-                    "the recorder-CSV load and replay, and graspmap map end to end.",
+        "the recorder-CSV load and replay, and graspmap map end to end.",
     )
     p.add_argument("--json", action="store_true", help="print the results as JSON")
-    p.add_argument("--sizes", metavar="N,N,...",
-                   help=f"sample counts for the update (default {FULL['sizes']})")
+    p.add_argument(
+        "--sizes", metavar="N,N,...", help=f"sample counts for the update (default {FULL['sizes']})"
+    )
     p.add_argument("--quick", action="store_true", help="small sizes: a run of a few seconds")
     p.add_argument("--loop-samples", metavar="N", help="samples for the plain Python loop")
     p.add_argument("--grid-samples", metavar="N", help="samples for the 1 mm vs 5 mm comparison")
     p.add_argument("--octomap-samples", metavar="N", help="samples for OctoMap (0: skip)")
-    p.add_argument("--e2e-samples", metavar="N",
-                   help="rows of the CSV for the end-to-end processes (0: skip)")
+    p.add_argument(
+        "--e2e-samples", metavar="N", help="rows of the CSV for the end-to-end processes (0: skip)"
+    )
     p.add_argument("--repeat", metavar="N", help="end-to-end runs, best kept")
-    p.add_argument("--load-rows", metavar="N",
-                   help=f"rows of the recorder-format CSV for the load benchmark (0: skip; "
-                        f"default {FULL['load_rows']:.2g}, the issue's hour at 240 Hz x 3)")
-    p.add_argument("--replay-samples", metavar="N",
-                   help="samples for the --speed max replay throughput (0: skip)")
+    p.add_argument(
+        "--load-rows",
+        metavar="N",
+        help=f"rows of the recorder-format CSV for the load benchmark (0: skip; "
+        f"default {FULL['load_rows']:.2g}, the issue's hour at 240 Hz x 3)",
+    )
+    p.add_argument(
+        "--replay-samples", metavar="N", help="samples for the --speed max replay throughput (0: skip)"
+    )
     p.set_defaults(run=run)
 
 
@@ -71,9 +92,13 @@ def run(args: argparse.Namespace) -> int:
     if loop < 1:
         raise ConfigError("--loop-samples is 0, expected at least 1")
     res = run_bench(
-        sizes, loop_samples=loop, grid_samples=max(1, pick("grid_samples")),
-        octomap_samples=pick("octomap_samples"), e2e_samples=pick("e2e_samples"),
-        repeat=max(1, pick("repeat")), load_rows=pick("load_rows"),
+        sizes,
+        loop_samples=loop,
+        grid_samples=max(1, pick("grid_samples")),
+        octomap_samples=pick("octomap_samples"),
+        e2e_samples=pick("e2e_samples"),
+        repeat=max(1, pick("repeat")),
+        load_rows=pick("load_rows"),
         replay_samples=pick("replay_samples"),
         progress=lambda what: print(f"graspmap bench: {what}", file=sys.stderr, flush=True),
     )

@@ -20,26 +20,49 @@ DEMO_REFERENCE_STATION = 4
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register `demo`."""
     p = subparsers.add_parser(
-        "demo", help="map a virtual object explored by a virtual Liberty (no hardware needed)",
+        "demo",
+        help="map a virtual object explored by a virtual Liberty (no hardware needed)",
         description="Start a virtual Liberty in-process on 127.0.0.1 and run a live session "
-                    "against it over TCP (socket://), through the real driver and protocol.")
+        "against it over TCP (socket://), through the real driver and protocol.",
+    )
     p.add_argument("--object", default="bottle", help="virtual object to explore (default bottle)")
-    p.add_argument("--speed", type=float, default=1.0, metavar="K",
-                   help="run the simulated clock K times faster than real time (default 1)")
-    p.add_argument("--seed", type=int, default=0,
-                   help="exploration random seed: the same seed gives the same finger paths "
-                        "relative to the object, moving or not (default 0)")
-    p.add_argument("--moving", action="store_true",
-                   help="the object turns and slides during the exploration; a reference sensor on "
-                        f"it (config reference_station, default {DEMO_REFERENCE_STATION}) makes "
-                        "the map object-centred")
-    p.add_argument("--contact", action="store_true",
-                   help="map only samples taken while touching: the virtual unit raises the stylus "
-                        "flag on contact (config contact = \"stylus\")")
-    p.add_argument("--continuous", type=int, choices=(120, 240), metavar="HZ",
-                   help="continuous output at 120 or 240 Hz instead of polling at the config rate")
-    p.add_argument("--faults", metavar="LIST",
-                   help="line faults of the virtual unit, e.g. garbage,gaps,flags,drop=5")
+    p.add_argument(
+        "--speed",
+        type=float,
+        default=1.0,
+        metavar="K",
+        help="run the simulated clock K times faster than real time (default 1)",
+    )
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="exploration random seed: the same seed gives the same finger paths "
+        "relative to the object, moving or not (default 0)",
+    )
+    p.add_argument(
+        "--moving",
+        action="store_true",
+        help="the object turns and slides during the exploration; a reference sensor on "
+        f"it (config reference_station, default {DEMO_REFERENCE_STATION}) makes "
+        "the map object-centred",
+    )
+    p.add_argument(
+        "--contact",
+        action="store_true",
+        help="map only samples taken while touching: the virtual unit raises the stylus "
+        'flag on contact (config contact = "stylus")',
+    )
+    p.add_argument(
+        "--continuous",
+        type=int,
+        choices=(120, 240),
+        metavar="HZ",
+        help="continuous output at 120 or 240 Hz instead of polling at the config rate",
+    )
+    p.add_argument(
+        "--faults", metavar="LIST", help="line faults of the virtual unit, e.g. garbage,gaps,flags,drop=5"
+    )
     add_session_args(p, seconds_default=90.0)
     p.set_defaults(run=run)
     return p
@@ -57,10 +80,16 @@ def run(args: argparse.Namespace) -> int:
     faults = Faults.parse(args.faults)
     # the virtual unit reports the configured reference station and raises the contact signals
     # whenever the config gates on them, so a --config with either works without the flags
-    server = VirtualLibertyServer(port=0, object_name=args.object, speed=args.speed,
-                                  seed=args.seed, faults=faults, moving=args.moving,
-                                  reference_station=cfg.reference_station,
-                                  contact=cfg.contact is not None)
+    server = VirtualLibertyServer(
+        port=0,
+        object_name=args.object,
+        speed=args.speed,
+        seed=args.seed,
+        faults=faults,
+        moving=args.moving,
+        reference_station=cfg.reference_station,
+        contact=cfg.contact is not None,
+    )
     with server:
         # the device clock runs `speed` times faster, so poll that much faster (wall clock) to
         # sample at cfg.rate_hz in simulated time
@@ -69,19 +98,31 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError(
                 f"--speed {args.speed:g} at {cfg.rate_hz:g} Hz needs {poll_hz:g} polls per second, "
                 f"expected at most {MAX_POLL_HZ:g}: use --speed <= {MAX_POLL_HZ / cfg.rate_hz:g} "
-                f"or --continuous 240")
+                f"or --continuous 240"
+            )
 
         def make_source(recorder: Any | None) -> Any:
             raw = recorder.on_raw if recorder is not None else None
-            return lambda: LibertyDriver(server.url, stations=cfg.stations, baud=cfg.baud,
-                                         rate_hz=poll_hz, continuous_hz=cfg.continuous_hz,
-                                         orientation=cfg.orientation, contact=cfg.contact,
-                                         hemisphere=cfg.hemisphere, raw_sink=raw)
+            return lambda: LibertyDriver(
+                server.url,
+                stations=cfg.stations,
+                baud=cfg.baud,
+                rate_hz=poll_hz,
+                continuous_hz=cfg.continuous_hz,
+                orientation=cfg.orientation,
+                contact=cfg.contact,
+                hemisphere=cfg.hemisphere,
+                raw_sink=raw,
+            )
 
         moving = ", moving" if args.moving else ""
-        return run_session("demo", args, cfg, make_source,
-                           identity=f"virtual Liberty ({args.object}{moving}, seed {args.seed}, "
-                                    f"x{args.speed:g})")
+        return run_session(
+            "demo",
+            args,
+            cfg,
+            make_source,
+            identity=f"virtual Liberty ({args.object}{moving}, seed {args.seed}, x{args.speed:g})",
+        )
 
 
 def demo_config(args: argparse.Namespace) -> ExperimentConfig:

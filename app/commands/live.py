@@ -14,17 +14,23 @@ from app.commands._session_args import add_session_args, run_session, session_co
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register `live`."""
     p = subparsers.add_parser(
-        "live", help="map live from a Liberty (serial port or socket:// URL)",
+        "live",
+        help="map live from a Liberty (serial port or socket:// URL)",
         description="Acquire from a Polhemus Liberty, map and stream to Rerun until Ctrl-C or "
-                    "--seconds; the session is recorded (samples.csv, raw.bin, session.toml).")
-    p.add_argument("--port", required=True, metavar="URL",
-                   help="serial port or pyserial URL, e.g. /dev/ttyUSB0 or socket://127.0.0.1:7000")
+        "--seconds; the session is recorded (samples.csv, raw.bin, session.toml).",
+    )
+    p.add_argument(
+        "--port",
+        required=True,
+        metavar="URL",
+        help="serial port or pyserial URL, e.g. /dev/ttyUSB0 or socket://127.0.0.1:7000",
+    )
     p.add_argument("--baud", type=int, help="serial baud rate (default: config, 115200)")
     mode = p.add_mutually_exclusive_group()
-    mode.add_argument("--rate", type=float, metavar="HZ",
-                      help="poll at this rate (default: config, 15 Hz)")
-    mode.add_argument("--continuous", type=int, choices=(120, 240), metavar="HZ",
-                      help="continuous output at 120 or 240 Hz")
+    mode.add_argument("--rate", type=float, metavar="HZ", help="poll at this rate (default: config, 15 Hz)")
+    mode.add_argument(
+        "--continuous", type=int, choices=(120, 240), metavar="HZ", help="continuous output at 120 or 240 Hz"
+    )
     add_session_args(p)
     p.set_defaults(run=run)
     return p
@@ -42,9 +48,16 @@ def run(args: argparse.Namespace) -> int:
 
     def make_source(recorder: Any | None) -> Any:
         raw = recorder.on_raw if recorder is not None else None
-        return lambda: LibertyDriver(args.port, stations=cfg.stations, baud=cfg.baud,
-                                     rate_hz=cfg.rate_hz, continuous_hz=cfg.continuous_hz,
-                                     orientation=cfg.orientation, contact=cfg.contact,
-                                     hemisphere=cfg.hemisphere, raw_sink=raw)
+        return lambda: LibertyDriver(
+            args.port,
+            stations=cfg.stations,
+            baud=cfg.baud,
+            rate_hz=cfg.rate_hz,
+            continuous_hz=cfg.continuous_hz,
+            orientation=cfg.orientation,
+            contact=cfg.contact,
+            hemisphere=cfg.hemisphere,
+            raw_sink=raw,
+        )
 
     return run_session("live", args, cfg, make_source, identity=f"Liberty at {args.port}")

@@ -21,28 +21,53 @@ from mapping.sensor_models import MODEL_NAMES, make_model
 def add_parser(subparsers: Any) -> None:
     """Register `graspmap map`."""
     p = subparsers.add_parser(
-        "map", help="build the map of a recording (samples CSV or session directory)",
+        "map",
+        help="build the map of a recording (samples CSV or session directory)",
         description="Build the probabilistic map of a recorded exploration and print a summary.",
     )
-    p.add_argument("recording", metavar="RECORDING", type=Path,
-                   help="samples CSV (time_s,sensor,x_cm,y_cm,z_cm,...) or a session directory")
-    p.add_argument("--config", metavar="F.toml", type=Path,
-                   help="experiment config (TOML; default: a session directory's session.toml)")
-    p.add_argument("--origin", metavar="X,Y,Z",
-                   help="workspace minimum corner in tracker cm (overrides the config)")
+    p.add_argument(
+        "recording",
+        metavar="RECORDING",
+        type=Path,
+        help="samples CSV (time_s,sensor,x_cm,y_cm,z_cm,...) or a session directory",
+    )
+    p.add_argument(
+        "--config",
+        metavar="F.toml",
+        type=Path,
+        help="experiment config (TOML; default: a session directory's session.toml)",
+    )
+    p.add_argument(
+        "--origin", metavar="X,Y,Z", help="workspace minimum corner in tracker cm (overrides the config)"
+    )
     p.add_argument("--sensor-model", choices=MODEL_NAMES, help="sensor model (default: config, paper)")
-    p.add_argument("--threshold", type=float, metavar="P",
-                   help="occupancy threshold 0.5 < P < 1 (default: config, 0.7)")
-    p.add_argument("--interval", type=float, metavar="S",
-                   help="update interval in recording seconds, for the centroid history (default 1)")
+    p.add_argument(
+        "--threshold", type=float, metavar="P", help="occupancy threshold 0.5 < P < 1 (default: config, 0.7)"
+    )
+    p.add_argument(
+        "--interval",
+        type=float,
+        metavar="S",
+        help="update interval in recording seconds, for the centroid history (default 1)",
+    )
     p.add_argument("--export", metavar="OUT.npz", type=Path, help="write the map as .npz")
-    p.add_argument("--ply", metavar="OUT.ply", type=Path,
-                   help="write occupied cell centres (tracker frame cm) with probability as PLY")
-    p.add_argument("--fuse-cloud", metavar="CLOUD", type=Path,
-                   help="fuse a depth-camera cloud (PLY or .npy) with the fingers' maps")
-    p.add_argument("--no-shape", action="store_true",
-                   help="skip the size and shape measurement (superquadric fit) in the summary "
-                        "and export")
+    p.add_argument(
+        "--ply",
+        metavar="OUT.ply",
+        type=Path,
+        help="write occupied cell centres (tracker frame cm) with probability as PLY",
+    )
+    p.add_argument(
+        "--fuse-cloud",
+        metavar="CLOUD",
+        type=Path,
+        help="fuse a depth-camera cloud (PLY or .npy) with the fingers' maps",
+    )
+    p.add_argument(
+        "--no-shape",
+        action="store_true",
+        help="skip the size and shape measurement (superquadric fit) in the summary and export",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress on stderr")
     p.set_defaults(run=run)
 
@@ -55,9 +80,15 @@ def interval_bounds(t_s: np.ndarray, interval_s: float) -> np.ndarray:
     return np.concatenate([[0], np.flatnonzero(np.diff(k)) + 1]).astype(np.int64)
 
 
-def build_map(cfg: ExperimentConfig, xyz_cm: np.ndarray, station: np.ndarray, t_s: np.ndarray, *,
-              cloud: Path | None = None, progress: StderrProgress | None = None
-              ) -> tuple[ProbabilisticMap, UpdateStats, np.ndarray, np.ndarray]:
+def build_map(
+    cfg: ExperimentConfig,
+    xyz_cm: np.ndarray,
+    station: np.ndarray,
+    t_s: np.ndarray,
+    *,
+    cloud: Path | None = None,
+    progress: StderrProgress | None = None,
+) -> tuple[ProbabilisticMap, UpdateStats, np.ndarray, np.ndarray]:
     """The final map of (N, 3) tracker-cm finger samples, interval by interval.
 
     Returns (map, update totals, centroid history (K, 3) workspace cm, its times (K,) s).
@@ -70,8 +101,7 @@ def build_map(cfg: ExperimentConfig, xyz_cm: np.ndarray, station: np.ndarray, t_
         pmap = fused.fused()
     else:
         spec = GridSpec(origin_cm=cfg.origin_cm, side_cm=cfg.side_cm, cell_cm=cfg.cell_cm)
-        pmap = ProbabilisticMap(spec, make_model(cfg.sensor_model, cfg.sigma_cm, cfg.p_hit),
-                                cfg.threshold)
+        pmap = ProbabilisticMap(spec, make_model(cfg.sensor_model, cfg.sigma_cm, cfg.p_hit), cfg.threshold)
     bounds = np.append(interval_bounds(t_s, cfg.interval_s), t_s.size)
     used = outside = nonfinite = 0
     history: list[np.ndarray] = []
@@ -112,23 +142,36 @@ def run(args: argparse.Namespace) -> int:
         # a session directory carries the config it was recorded with (origin, fingers, ...)
         saved = args.recording / "session.toml"
         config_path = saved if saved.is_file() else None
-    cfg = load_config(config_path, {
-        "origin_cm": args.origin, "sensor_model": args.sensor_model,
-        "threshold": args.threshold, "interval_s": args.interval,
-    })
+    cfg = load_config(
+        config_path,
+        {
+            "origin_cm": args.origin,
+            "sensor_model": args.sensor_model,
+            "threshold": args.threshold,
+            "interval_s": args.interval,
+        },
+    )
     progress = StderrProgress(sys.stderr, "graspmap map", enabled=not args.no_progress)
     loaded = load_samples(args.recording, progress=lambda f: progress("reading", f))
     for w in loaded.warnings:
         print(f"graspmap map: warning: {w}", file=sys.stderr)
     prepared = SamplePreprocessor(cfg).process(loaded.batch)
     pmap, totals, history, history_t = build_map(
-        cfg, prepared.map_xyz_cm, prepared.map_station, prepared.map_t_s,
-        cloud=args.fuse_cloud, progress=progress,
+        cfg,
+        prepared.map_xyz_cm,
+        prepared.map_station,
+        prepared.map_t_s,
+        cloud=args.fuse_cloud,
+        progress=progress,
     )
     progress.done()
-    lines = summary_lines(pmap, samples_read=loaded.rows,
-                          skipped_nonfinite=loaded.skipped_nonfinite,
-                          dropped=prepared.dropped, mapped=totals)
+    lines = summary_lines(
+        pmap,
+        samples_read=loaded.rows,
+        skipped_nonfinite=loaded.skipped_nonfinite,
+        dropped=prepared.dropped,
+        mapped=totals,
+    )
     shape = None
     if not args.no_shape:
         from mapping.shape import measure
@@ -139,15 +182,23 @@ def run(args: argparse.Namespace) -> int:
     if others:
         lines.insert(1, f"samples of other stations (not fingers): {others}")
     if args.export is not None:
-        export_npz(args.export, pmap, samples_used=totals.used, shape=shape if shape is not None else False,
-                   extra={"centroid_history_cm": history, "centroid_history_t_s": history_t,
-                          "sensor_model": cfg.sensor_model, "sigma_cm": cfg.sigma_cm})
+        export_npz(
+            args.export,
+            pmap,
+            samples_used=totals.used,
+            shape=shape if shape is not None else False,
+            extra={
+                "centroid_history_cm": history,
+                "centroid_history_t_s": history_t,
+                "sensor_model": cfg.sensor_model,
+                "sigma_cm": cfg.sigma_cm,
+            },
+        )
         lines.append(f"wrote {args.export}")
     if args.ply is not None:
         from mapping.pointcloud import write_ply
 
-        write_ply(args.ply, pmap.occupied_centres_ws_cm() + pmap.spec.origin,
-                  pmap.occupied_probability())
+        write_ply(args.ply, pmap.occupied_centres_ws_cm() + pmap.spec.origin, pmap.occupied_probability())
         lines.append(f"wrote {args.ply}")
     print("\n".join(lines))
     return 0

@@ -16,14 +16,21 @@ from app.config import ConfigError
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register `replay`."""
     p = subparsers.add_parser(
-        "replay", help="replay a recorded session through the pipeline and viewer",
+        "replay",
+        help="replay a recorded session through the pipeline and viewer",
         description="Replay a session directory or samples CSV through the same pipeline as a live "
-                    "session (map updates, Rerun stream, export). The config is the recording's "
-                    "session.toml, or --config: its reference_station (object-frame mapping, "
-                    "needs recorded orientation) and contact (gating) apply to the replay.")
+        "session (map updates, Rerun stream, export). The config is the recording's "
+        "session.toml, or --config: its reference_station (object-frame mapping, "
+        "needs recorded orientation) and contact (gating) apply to the replay.",
+    )
     p.add_argument("recording", type=Path, help="session directory or samples CSV")
-    p.add_argument("--speed", type=parse_speed, default=1.0, metavar="K|max",
-                   help="replay K times faster than recorded, or 'max' (default 1)")
+    p.add_argument(
+        "--speed",
+        type=parse_speed,
+        default=1.0,
+        metavar="K|max",
+        help="replay K times faster than recorded, or 'max' (default 1)",
+    )
     add_session_args(p)
     p.set_defaults(run=run)
     return p
@@ -35,8 +42,9 @@ def run(args: argparse.Namespace) -> int:
 
     rec_path: Path = args.recording
     if not rec_path.exists():
-        raise ConfigError(f"recording {rec_path} does not exist, expected a session directory or "
-                          f"a samples CSV")
+        raise ConfigError(
+            f"recording {rec_path} does not exist, expected a session directory or a samples CSV"
+        )
     config_file = args.config
     if config_file is None and rec_path.is_dir() and (rec_path / "session.toml").exists():
         config_file = rec_path / "session.toml"  # the recorded session's own config
@@ -46,5 +54,6 @@ def run(args: argparse.Namespace) -> int:
     def make_source(_recorder: Any | None) -> Any:
         return lambda: ReplaySource(rec_path, speed=args.speed)
 
-    return run_session("replay", args, cfg, make_source, identity=f"replay of {rec_path}",
-                       record=args.record is not None)
+    return run_session(
+        "replay", args, cfg, make_source, identity=f"replay of {rec_path}", record=args.record is not None
+    )

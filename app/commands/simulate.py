@@ -37,25 +37,40 @@ def _stations(text: str) -> tuple[int, ...]:
 def add_parser(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     """Register `simulate`."""
     p = subparsers.add_parser(
-        "simulate", help="serve a virtual Liberty on a TCP port",
+        "simulate",
+        help="serve a virtual Liberty on a TCP port",
         description="Serve a virtual Polhemus Liberty (fresh from power-up) on a TCP port; open "
-                    "it with socket://HOST:PORT. Stops on Ctrl-C.")
-    p.add_argument("--listen", default="127.0.0.1:7000", metavar="HOST:PORT",
-                   help="address to listen on (default 127.0.0.1:7000; port 0 = any free port)")
+        "it with socket://HOST:PORT. Stops on Ctrl-C.",
+    )
+    p.add_argument(
+        "--listen",
+        default="127.0.0.1:7000",
+        metavar="HOST:PORT",
+        help="address to listen on (default 127.0.0.1:7000; port 0 = any free port)",
+    )
     p.add_argument("--object", default="bottle", choices=OBJECTS, help="object explored")
     p.add_argument("--speed", type=float, default=1.0, help="simulated seconds per real second")
     p.add_argument("--seed", type=int, default=0, help="seed of the hand's path and the noise")
     p.add_argument("--stations", default="1,2,3", help="fingertip stations (thumb,index,middle)")
     p.add_argument("--noise-cm", type=float, default=0.2, help="tracker position noise (cm)")
-    p.add_argument("--moving", action="store_true",
-                   help="turn and slide the object during the exploration")
-    p.add_argument("--reference-station", type=int, default=None,
-                   help="station fixed to the object (default 4 with --moving)")
-    p.add_argument("--contact", action="store_true",
-                   help="stylus flag (item 10) and sync (item 12) = 1 while the fingers touch")
-    p.add_argument("--faults", default="",
-                   help="comma list of garbage,truncate,gaps,drop,flags (NAME=VALUE to set a rate, "
-                        "or the drop time in simulated seconds)")
+    p.add_argument("--moving", action="store_true", help="turn and slide the object during the exploration")
+    p.add_argument(
+        "--reference-station",
+        type=int,
+        default=None,
+        help="station fixed to the object (default 4 with --moving)",
+    )
+    p.add_argument(
+        "--contact",
+        action="store_true",
+        help="stylus flag (item 10) and sync (item 12) = 1 while the fingers touch",
+    )
+    p.add_argument(
+        "--faults",
+        default="",
+        help="comma list of garbage,truncate,gaps,drop,flags (NAME=VALUE to set a rate, "
+        "or the drop time in simulated seconds)",
+    )
     p.set_defaults(run=run)
 
 
@@ -66,9 +81,17 @@ def run(args: argparse.Namespace) -> int:
     if reference is None and args.moving:
         reference = 4
     server = VirtualLibertyServer(
-        host, port, object_name=args.object, speed=args.speed, seed=args.seed,
-        stations=_stations(args.stations), noise_cm=args.noise_cm, moving=args.moving,
-        reference_station=reference, contact=args.contact, faults=Faults.parse(args.faults),
+        host,
+        port,
+        object_name=args.object,
+        speed=args.speed,
+        seed=args.seed,
+        stations=_stations(args.stations),
+        noise_cm=args.noise_cm,
+        moving=args.moving,
+        reference_station=reference,
+        contact=args.contact,
+        faults=Faults.parse(args.faults),
     )
     log.info("virtual Liberty: %r", server.device)
     log.info("virtual Liberty listening; open %s (Ctrl-C stops)", server.url)

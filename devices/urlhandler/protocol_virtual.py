@@ -63,7 +63,8 @@ def parse_url(url: str) -> tuple[dict[str, Any], str | None]:
         except (ValueError, DeviceError) as err:
             raise ValueError(
                 f"virtual URL {url!r}: option {name}={value!r}: {err}; expected options speed, seed, "
-                "noise, moving, contact, banner, reference, stations, faults, unit") from None
+                "noise, moving, contact, banner, reference, stations, faults, unit"
+            ) from None
     if reference is None and kw.get("moving"):
         reference = 4
     kw["reference_station"] = reference or None
@@ -116,8 +117,7 @@ class Serial(SerialBase):
         dev = self.device
         drop = dev.faults.drop_after_s
         if drop is not None and dev.sim_time_s() - self._opened_at_s >= drop:
-            raise SerialException(
-                f"virtual Liberty link dropped after {drop:g} simulated s (drop fault)")
+            raise SerialException(f"virtual Liberty link dropped after {drop:g} simulated s (drop fault)")
         return dev
 
     @property

@@ -36,8 +36,11 @@ DEFAULT_ITEMS: tuple[int, ...] = (2, 4, 1)
 REBOOT_S = 10.0  # simulated seconds a soft reboot (^Y) keeps the unit busy
 MAX_OUTPUT_BYTES = 4 << 20  # the unit's output is dropped (frames lost) beyond this backlog
 ERROR_TEXT: dict[int, str] = {
-    1: "Invalid Command", 2: "Invalid Station", 3: "Invalid Parameter",
-    4: "Too Few Parameters", 5: "Too Many Parameters",
+    1: "Invalid Command",
+    2: "Invalid Station",
+    3: "Invalid Parameter",
+    4: "Too Few Parameters",
+    5: "Too Many Parameters",
 }
 # control bytes and the letter their answers carry (lowercase in ASCII answers)
 _CONTROL = {0x02: "B", 0x05: "E", 0x0F: "O", 0x15: "U", 0x16: "V", 0x19: "Y"}
@@ -65,10 +68,19 @@ class Faults:
 
     #: what each fault name switches on, for `parse`
     DEFAULTS: ClassVar[dict[str, float]] = {
-        "garbage": 0.01, "truncate": 0.005, "gaps": 0.01, "flags": 0.01, "drop": 10.0}
+        "garbage": 0.01,
+        "truncate": 0.005,
+        "gaps": 0.01,
+        "flags": 0.01,
+        "drop": 10.0,
+    }
     _FIELD: ClassVar[dict[str, str]] = {
-        "garbage": "garbage_rate", "truncate": "truncate_rate", "gaps": "gap_rate",
-        "flags": "flag_rate", "drop": "drop_after_s"}
+        "garbage": "garbage_rate",
+        "truncate": "truncate_rate",
+        "gaps": "gap_rate",
+        "flags": "flag_rate",
+        "drop": "drop_after_s",
+    }
 
     def __post_init__(self) -> None:
         for f in ("garbage_rate", "truncate_rate", "gap_rate", "flag_rate"):
@@ -89,7 +101,8 @@ class Faults:
             name, _, value = part.partition("=")
             if name not in cls.DEFAULTS:
                 raise ConfigurationError(
-                    f"fault {name!r} is not known, expected some of {', '.join(cls.DEFAULTS)}")
+                    f"fault {name!r} is not known, expected some of {', '.join(cls.DEFAULTS)}"
+                )
             try:
                 kw[cls._FIELD[name]] = float(value) if value else cls.DEFAULTS[name]
             except ValueError:
@@ -99,8 +112,7 @@ class Faults:
     def describe(self) -> str:
         """The active faults as `parse` reads them ("none" when there are none)."""
         back = {v: k for k, v in self._FIELD.items()}
-        parts = [f"{back[f.name]}={getattr(self, f.name):g}" for f in fields(self)
-                 if getattr(self, f.name)]
+        parts = [f"{back[f.name]}={getattr(self, f.name):g}" for f in fields(self) if getattr(self, f.name)]
         return ",".join(parts) or "none"
 
 
@@ -150,7 +162,8 @@ class VirtualLiberty:
             raise ConfigurationError(f"speed {speed!r}, expected a finite number > 0")
         if not noise_cm >= 0 or not orientation_noise_deg >= 0:
             raise ConfigurationError(
-                f"noise_cm {noise_cm!r} / orientation_noise_deg {orientation_noise_deg!r}, expected >= 0")
+                f"noise_cm {noise_cm!r} / orientation_noise_deg {orientation_noise_deg!r}, expected >= 0"
+            )
         self.object: KnownObject = get_object(object_name)
         self.exploration: Exploration = exploration(self.object, seed=seed, stations=stations)
         fingers = self.exploration.stations
@@ -158,7 +171,8 @@ class VirtualLiberty:
             if not 1 <= int(reference_station) <= 16 or int(reference_station) in fingers:
                 raise ConfigurationError(
                     f"reference_station {reference_station!r}, expected 1-16 and not a finger "
-                    f"station {fingers}")
+                    f"station {fingers}"
+                )
             reference_station = int(reference_station)
         self.speed = float(speed)
         self.seed = int(seed)
@@ -168,13 +182,16 @@ class VirtualLiberty:
         self.contact = bool(contact)
         self.faults = faults or Faults()
         self.motion: ObjectMotion | None = (
-            ObjectMotion.random(self.object, seed, self.exploration.reach_s) if moving else None)
-        self.detected: tuple[int, ...] = tuple(sorted(
-            fingers + (() if reference_station is None else (reference_station,))))
+            ObjectMotion.random(self.object, seed, self.exploration.reach_s) if moving else None
+        )
+        self.detected: tuple[int, ...] = tuple(
+            sorted(fingers + (() if reference_station is None else (reference_station,)))
+        )
         # the reference sensor: 1.5 cm off the object's -X side, 0.5 cm above the table, mounted
         # at a fixed non-trivial orientation
         self.reference_object_cm = self.object.base_centre_cm + np.array(
-            [-(self.object.max_diameter_cm / 2.0 + 1.5), 0.0, -0.5])
+            [-(self.object.max_diameter_cm / 2.0 + 1.5), 0.0, -0.5]
+        )
         self.reference_mount = euler_deg_to_matrix([30.0, -10.0, 5.0])
         self.stats = DeviceStats()
         self._clock = clock
@@ -200,8 +217,7 @@ class VirtualLiberty:
         self.binary = False
         self.metric = False
         self.items: dict[int, tuple[int, ...]] = {st: DEFAULT_ITEMS for st in range(1, 17)}
-        self.hemisphere: dict[int, tuple[float, float, float]] = {
-            st: (1.0, 0.0, 0.0) for st in range(1, 17)}
+        self.hemisphere: dict[int, tuple[float, float, float]] = {st: (1.0, 0.0, 0.0) for st in range(1, 17)}
         self.rate_hz = 240
         self.continuous = False
         self.echo = False
@@ -239,7 +255,8 @@ class VirtualLiberty:
         if self.reference_station is not None:
             out[self.reference_station] = (
                 np.einsum("fij,j->fi", r_pose, self.reference_object_cm) + t_pose,
-                np.einsum("fij,jk->fik", r_pose, self.reference_mount))
+                np.einsum("fij,jk->fik", r_pose, self.reference_mount),
+            )
         return out
 
     # ------------------------------------------------------------------ host side of the wire
@@ -331,8 +348,10 @@ class VirtualLiberty:
     def _cycle_size_guess(self) -> int:
         """Bytes of one cycle in the current format (ASCII numbers counted at their usual width)."""
         per_item = _BINARY_SIZE if self.binary else _ASCII_SIZE
-        return sum(8 + sum(per_item[i] for i in self.items[st])
-                   for st in self.active if st in self.detected) or 1
+        return (
+            sum(8 + sum(per_item[i] for i in self.items[st]) for st in self.active if st in self.detected)
+            or 1
+        )
 
     def _command_p(self, now: float) -> None:
         self.stats.commands += 1
@@ -360,9 +379,12 @@ class VirtualLiberty:
             pos = pos + self._rng.normal(0.0, self.noise_cm, size=pos.shape)
             if self.orientation_noise_deg > 0:
                 rot = _small_rotations(self._rng, f_n, self.orientation_noise_deg) @ rot
-            data[st] = ((pos * scale).tolist(), matrix_to_euler_deg(rot).tolist(),
-                        matrix_to_quat_wxyz(rot).tolist(),
-                        np.swapaxes(rot, -1, -2).reshape(f_n, 9).tolist())
+            data[st] = (
+                (pos * scale).tolist(),
+                matrix_to_euler_deg(rot).tolist(),
+                matrix_to_quat_wxyz(rot).tolist(),
+                np.swapaxes(rot, -1, -2).reshape(f_n, 9).tolist(),
+            )
         ts_all = (np.floor(t_sess * 1000.0 + 1e-6).astype(np.int64) & 0xFFFFFFFF).tolist()
         frames_all = (frames.astype(np.int64) & 0xFFFFFFFF).tolist()
         contact_all = contact.tolist()
@@ -372,9 +394,15 @@ class VirtualLiberty:
             for st in stations:
                 pos, eul, quat, dircos = data[st]
                 values = _ItemValues(
-                    position=pos[i], euler=eul[i], quat=quat[i], dircos=dircos[i],
-                    timestamp_ms=ts_all[i], frame=frames_all[i],
-                    stylus=int(touching and st in fingers), distortion=0, sync=int(touching),
+                    position=pos[i],
+                    euler=eul[i],
+                    quat=quat[i],
+                    dircos=dircos[i],
+                    timestamp_ms=ts_all[i],
+                    frame=frames_all[i],
+                    stylus=int(touching and st in fingers),
+                    distortion=0,
+                    sync=int(touching),
                 )
                 self._emit_record(st, command, values)
             self.stats.cycles += 1
@@ -495,8 +523,9 @@ class VirtualLiberty:
             return None
         return [st] if 1 <= st <= 16 else None
 
-    def _answer_stations(self, letter: str, token: str, stations: list[int],
-                         value: Callable[[int], tuple[str, bytes]]) -> None:
+    def _answer_stations(
+        self, letter: str, token: str, stations: list[int], value: Callable[[int], tuple[str, bytes]]
+    ) -> None:
         """Answer a per-station query (`O1`, `H*`): one reply per station, `*` = active ones."""
         for st in stations if token != "*" else sorted(self.active):
             text, body = value(st)
@@ -509,9 +538,15 @@ class VirtualLiberty:
         if sts is None:
             return 2
         if len(args) == 1:
-            self._answer_stations("O", args[0], sts, lambda st: (
-                ",".join(str(i) for i in self.items[st]),
-                struct.pack(f"<{len(self.items[st])}i", *self.items[st])))
+            self._answer_stations(
+                "O",
+                args[0],
+                sts,
+                lambda st: (
+                    ",".join(str(i) for i in self.items[st]),
+                    struct.pack(f"<{len(self.items[st])}i", *self.items[st]),
+                ),
+            )
             return 0
         try:
             items = tuple(int(a) for a in args[1:])
@@ -530,9 +565,15 @@ class VirtualLiberty:
         if sts is None:
             return 2
         if len(args) == 1:
-            self._answer_stations("H", args[0], sts, lambda st: (
-                ",".join(f"{v:.3f}" for v in self.hemisphere[st]),
-                struct.pack("<3f", *self.hemisphere[st])))
+            self._answer_stations(
+                "H",
+                args[0],
+                sts,
+                lambda st: (
+                    ",".join(f"{v:.3f}" for v in self.hemisphere[st]),
+                    struct.pack("<3f", *self.hemisphere[st]),
+                ),
+            )
             return 0
         if len(args) < 4:
             return 4
@@ -628,11 +669,22 @@ class VirtualLiberty:
         return 0  # ^B (boresight off) and ^O (baud): accepted, nothing to simulate
 
     _HANDLERS: ClassVar[dict[str, Callable[[VirtualLiberty, list[str], float], int]]] = {
-        "F": _h_f, "U": _h_u, "R": _h_r, "O": _h_o, "H": _h_h, "C": _h_c, "Q": _h_q, "B": _h_b,
+        "F": _h_f,
+        "U": _h_u,
+        "R": _h_r,
+        "O": _h_o,
+        "H": _h_h,
+        "C": _h_c,
+        "Q": _h_q,
+        "B": _h_b,
     }
     _CTRL_HANDLERS: ClassVar[dict[str, Callable[[VirtualLiberty, list[str], float], int]]] = {
-        "U": _h_ctrl_u, "V": _h_ctrl_v, "E": _h_ctrl_e, "Y": _h_ctrl_y,
-        "B": _h_ctrl_accept, "O": _h_ctrl_accept,
+        "U": _h_ctrl_u,
+        "V": _h_ctrl_v,
+        "E": _h_ctrl_e,
+        "Y": _h_ctrl_y,
+        "B": _h_ctrl_accept,
+        "O": _h_ctrl_accept,
     }
 
     def whoami(self) -> str:
@@ -646,8 +698,10 @@ class VirtualLiberty:
         )
 
     def __repr__(self) -> str:
-        return (f"<VirtualLiberty {self.object.name} speed={self.speed:g} seed={self.seed} "
-                f"stations={self.detected} faults={self.faults.describe()}>")
+        return (
+            f"<VirtualLiberty {self.object.name} speed={self.speed:g} seed={self.seed} "
+            f"stations={self.detected} faults={self.faults.describe()}>"
+        )
 
 
 # ---------------------------------------------------------------------- record encoding
@@ -671,8 +725,9 @@ def _binary_header(station: int, command: int, error: int, size: int) -> bytes:
     return b"LY" + bytes([station & 0xFF, command & 0xFF, error & 0xFF, 0]) + struct.pack("<h", size)
 
 
-def encode_record(station: int, command: int, error: int, items: Sequence[int], v: _ItemValues,
-                  binary: bool) -> bytes:
+def encode_record(
+    station: int, command: int, error: int, items: Sequence[int], v: _ItemValues, binary: bool
+) -> bytes:
     """One station's record in the binary (section 3) or ASCII (section 4) layout."""
     quat, dircos = v.quat, v.dircos
     if binary:

@@ -18,7 +18,11 @@ from devices.virtual.objects import KnownObject, get_object
 #: Finger offsets from the hand's contact point, in contour coordinates (ds cm, dtheta rad), by
 #: finger order thumb, index, middle, ring, little: the fingers sit side by side on the surface.
 _FINGER_OFFSETS: tuple[tuple[float, float], ...] = (
-    (1.2, 0.55), (0.0, 0.0), (-1.7, -0.32), (-3.2, -0.6), (-4.4, -0.85),
+    (1.2, 0.55),
+    (0.0, 0.0),
+    (-1.7, -0.32),
+    (-3.2, -0.6),
+    (-4.4, -0.85),
 )
 #: Where the hand starts its reach, relative to the object's base centre (cm, tracker axes): about
 #: 40 cm away on the +Y side and above the table, outside the default 35 cm workspace.
@@ -42,8 +46,7 @@ def rot_axis(axis: np.ndarray | Sequence[float], angle_rad: np.ndarray | float) 
 def euler_deg_to_matrix(euler_deg: np.ndarray | Sequence[float]) -> np.ndarray:
     """Liberty Euler angles (..., 3) azimuth, elevation, roll in degrees -> R = Rz Ry Rx (..., 3, 3)."""
     e = np.radians(np.asarray(euler_deg, dtype=np.float64))
-    return (rot_axis((0, 0, 1), e[..., 0]) @ rot_axis((0, 1, 0), e[..., 1])
-            @ rot_axis((1, 0, 0), e[..., 2]))
+    return rot_axis((0, 0, 1), e[..., 0]) @ rot_axis((0, 1, 0), e[..., 1]) @ rot_axis((1, 0, 0), e[..., 2])
 
 
 def matrix_to_euler_deg(r: np.ndarray) -> np.ndarray:
@@ -60,23 +63,51 @@ def matrix_to_quat_wxyz(r: np.ndarray) -> np.ndarray:
     r = np.asarray(r, dtype=np.float64)
     m00, m11, m22 = r[..., 0, 0], r[..., 1, 1], r[..., 2, 2]
     # the four candidate magnitudes; take signs from the largest one for stability
-    q2 = np.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22,
-                   1 - m00 + m11 - m22, 1 - m00 - m11 + m22], axis=-1) / 4.0
+    q2 = (
+        np.stack(
+            [1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22], axis=-1
+        )
+        / 4.0
+    )
     best = np.argmax(q2, axis=-1)
     qb = np.sqrt(np.maximum(np.take_along_axis(q2, best[..., None], -1)[..., 0], 1e-300))
     d = 4.0 * qb
-    w = np.select([best == 0, best == 1, best == 2, best == 3],
-                  [qb, (r[..., 2, 1] - r[..., 1, 2]) / d, (r[..., 0, 2] - r[..., 2, 0]) / d,
-                   (r[..., 1, 0] - r[..., 0, 1]) / d])
-    x = np.select([best == 0, best == 1, best == 2, best == 3],
-                  [(r[..., 2, 1] - r[..., 1, 2]) / d, qb, (r[..., 0, 1] + r[..., 1, 0]) / d,
-                   (r[..., 0, 2] + r[..., 2, 0]) / d])
-    y = np.select([best == 0, best == 1, best == 2, best == 3],
-                  [(r[..., 0, 2] - r[..., 2, 0]) / d, (r[..., 0, 1] + r[..., 1, 0]) / d, qb,
-                   (r[..., 1, 2] + r[..., 2, 1]) / d])
-    z = np.select([best == 0, best == 1, best == 2, best == 3],
-                  [(r[..., 1, 0] - r[..., 0, 1]) / d, (r[..., 0, 2] + r[..., 2, 0]) / d,
-                   (r[..., 1, 2] + r[..., 2, 1]) / d, qb])
+    w = np.select(
+        [best == 0, best == 1, best == 2, best == 3],
+        [
+            qb,
+            (r[..., 2, 1] - r[..., 1, 2]) / d,
+            (r[..., 0, 2] - r[..., 2, 0]) / d,
+            (r[..., 1, 0] - r[..., 0, 1]) / d,
+        ],
+    )
+    x = np.select(
+        [best == 0, best == 1, best == 2, best == 3],
+        [
+            (r[..., 2, 1] - r[..., 1, 2]) / d,
+            qb,
+            (r[..., 0, 1] + r[..., 1, 0]) / d,
+            (r[..., 0, 2] + r[..., 2, 0]) / d,
+        ],
+    )
+    y = np.select(
+        [best == 0, best == 1, best == 2, best == 3],
+        [
+            (r[..., 0, 2] - r[..., 2, 0]) / d,
+            (r[..., 0, 1] + r[..., 1, 0]) / d,
+            qb,
+            (r[..., 1, 2] + r[..., 2, 1]) / d,
+        ],
+    )
+    z = np.select(
+        [best == 0, best == 1, best == 2, best == 3],
+        [
+            (r[..., 1, 0] - r[..., 0, 1]) / d,
+            (r[..., 0, 2] + r[..., 2, 0]) / d,
+            (r[..., 1, 2] + r[..., 2, 1]) / d,
+            qb,
+        ],
+    )
     q = np.stack([w, x, y, z], axis=-1)
     q = np.where(q[..., :1] < 0, -q, q)
     return q / np.linalg.norm(q, axis=-1, keepdims=True)
@@ -173,8 +204,7 @@ class Exploration:
         """The hand's contour coordinates (s cm, theta rad), each (N,), at times t (N,) >= reach."""
         t0, t_end = self.knot_t_s[0], self.knot_t_s[-1]
         tw = np.where(t > t_end, t0 + np.mod(t - t0, t_end - t0), t)
-        k = np.clip(np.searchsorted(self.knot_t_s, tw, side="right") - 1, 0,
-                    len(self.knot_t_s) - 2)
+        k = np.clip(np.searchsorted(self.knot_t_s, tw, side="right") - 1, 0, len(self.knot_t_s) - 2)
         tau = (tw - self.knot_t_s[k]) / (self.knot_t_s[k + 1] - self.knot_t_s[k])
         e = _min_jerk(tau)
         s = self.knot_s_cm[k] + (self.knot_s_cm[k + 1] - self.knot_s_cm[k]) * e
@@ -227,8 +257,14 @@ class Exploration:
         return np.asarray(t_s, dtype=np.float64) >= self.reach_s
 
 
-def exploration(obj: KnownObject | str, *, seed: int = 0, stations: Sequence[int] = (1, 2, 3),
-                reach_s: float = _REACH_S, schedule_s: float = _SCHEDULE_S) -> Exploration:
+def exploration(
+    obj: KnownObject | str,
+    *,
+    seed: int = 0,
+    stations: Sequence[int] = (1, 2, 3),
+    reach_s: float = _REACH_S,
+    schedule_s: float = _SCHEDULE_S,
+) -> Exploration:
     """The exploration of `obj` by fingertips on `stations` (thumb, index, middle, ring, little in
     order), deterministic given `seed`. The stroke schedule repeats after `schedule_s`."""
     o = get_object(obj) if isinstance(obj, str) else obj
@@ -289,13 +325,21 @@ def exploration(obj: KnownObject | str, *, seed: int = 0, stations: Sequence[int
     ths.append(th0 + 2 * math.pi * turns)
 
     offs = np.array([_FINGER_OFFSETS[i % len(_FINGER_OFFSETS)] for i in range(len(st))])
-    wobble = np.array([rng.uniform(0.2, 0.5), rng.uniform(0.5, 0.9),
-                       rng.uniform(0.02, 0.06), rng.uniform(0.3, 0.6)])
+    wobble = np.array(
+        [rng.uniform(0.2, 0.5), rng.uniform(0.5, 0.9), rng.uniform(0.02, 0.06), rng.uniform(0.3, 0.6)]
+    )
     ex = Exploration(
-        obj=o, seed=int(seed), stations=st, reach_s=float(reach_s),
-        knot_t_s=np.asarray(ts), knot_s_cm=np.asarray(ss), knot_theta=np.asarray(ths),
-        finger_ds_cm=offs[:, 0], finger_dtheta=offs[:, 1],
-        reach_start_cm=np.zeros((len(st), 3)), wobble=wobble,
+        obj=o,
+        seed=int(seed),
+        stations=st,
+        reach_s=float(reach_s),
+        knot_t_s=np.asarray(ts),
+        knot_s_cm=np.asarray(ss),
+        knot_theta=np.asarray(ths),
+        finger_ds_cm=offs[:, 0],
+        finger_dtheta=offs[:, 1],
+        reach_start_cm=np.zeros((len(st), 3)),
+        wobble=wobble,
     )
     # the hand starts ~40 cm away with the fingers in the shape they will touch with
     end = ex._contact_points(np.full(1, reach_s))[0][0]
@@ -304,9 +348,17 @@ def exploration(obj: KnownObject | str, *, seed: int = 0, stations: Sequence[int
     return ex
 
 
-def sample(obj: KnownObject | str, duration_s: float, rate_hz: float = 15.0, seed: int = 0,
-           noise_cm: float = 0.2, *, stations: Sequence[int] = (1, 2, 3), moving: bool = False,
-           start_s: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def sample(
+    obj: KnownObject | str,
+    duration_s: float,
+    rate_hz: float = 15.0,
+    seed: int = 0,
+    noise_cm: float = 0.2,
+    *,
+    stations: Sequence[int] = (1, 2, 3),
+    moving: bool = False,
+    start_s: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Sample an exploration without the protocol (vectorised; for evaluation).
 
     Returns t_s (N,) seconds since session start, station (N,) int64 and xyz_cm (N, 3) tracker
@@ -315,7 +367,8 @@ def sample(obj: KnownObject | str, duration_s: float, rate_hz: float = 15.0, see
     """
     if duration_s <= 0 or rate_hz <= 0 or noise_cm < 0:
         raise ConfigurationError(
-            f"duration_s {duration_s}, rate_hz {rate_hz}, noise_cm {noise_cm}: expected > 0, > 0, >= 0")
+            f"duration_s {duration_s}, rate_hz {rate_hz}, noise_cm {noise_cm}: expected > 0, > 0, >= 0"
+        )
     ex = exploration(obj, seed=seed, stations=stations)
     n_t = round(duration_s * rate_hz)
     t = start_s + np.arange(n_t) / float(rate_hz)
@@ -326,5 +379,4 @@ def sample(obj: KnownObject | str, duration_s: float, rate_hz: float = 15.0, see
     rng = np.random.default_rng([int(seed), 7])
     pos = pos + rng.normal(0.0, noise_cm, size=pos.shape)
     n_st = len(ex.stations)
-    return (np.repeat(t, n_st), np.tile(np.asarray(ex.stations, dtype=np.int64), n_t),
-            pos.reshape(-1, 3))
+    return (np.repeat(t, n_st), np.tile(np.asarray(ex.stations, dtype=np.int64), n_t), pos.reshape(-1, 3))

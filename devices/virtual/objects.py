@@ -38,9 +38,7 @@ def _heights_radii(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def _to_tracker(h: np.ndarray, rho: np.ndarray, theta: np.ndarray) -> np.ndarray:
     """(height, radius, angle) about the table axis -> (N, 3) tracker-frame cm."""
     return np.stack(
-        [TABLE_CENTRE_XY_CM[0] + rho * np.cos(theta),
-         TABLE_CENTRE_XY_CM[1] + rho * np.sin(theta),
-         -h],
+        [TABLE_CENTRE_XY_CM[0] + rho * np.cos(theta), TABLE_CENTRE_XY_CM[1] + rho * np.sin(theta), -h],
         axis=-1,
     )
 
@@ -66,8 +64,7 @@ class KnownObject(ABC):
         """Signed distance (N,) cm from points (N, 3) (or a float for (3,)): < 0 inside."""
 
     @abstractmethod
-    def surface_points(self, n: int, rng: np.random.Generator, *,
-                       include_bottom: bool = True) -> np.ndarray:
+    def surface_points(self, n: int, rng: np.random.Generator, *, include_bottom: bool = True) -> np.ndarray:
         """(n, 3) points uniform over the true surface (area-weighted), tracker frame cm.
 
         include_bottom=False leaves out the face resting on the table, which no finger can touch.
@@ -120,14 +117,14 @@ class RevolutionObject(KnownObject):
     piecewise linear in between, and the top and bottom are flat discs.
     """
 
-    def __init__(self, name: str, description: str,
-                 profile: Sequence[tuple[float, float]]) -> None:
+    def __init__(self, name: str, description: str, profile: Sequence[tuple[float, float]]) -> None:
         prof = np.asarray(profile, dtype=np.float64)
         if prof.ndim != 2 or prof.shape[1] != 2 or prof.shape[0] < 2:
             raise ConfigurationError(f"profile of {name} has shape {prof.shape}, expected (K>=2, 2)")
         if prof[0, 0] != 0.0 or np.any(np.diff(prof[:, 0]) <= 0) or np.any(prof[:, 1] < 0):
             raise ConfigurationError(
-                f"profile of {name} must start at h=0 with strictly increasing h and r >= 0")
+                f"profile of {name} must start at h=0 with strictly increasing h and r >= 0"
+            )
         self.name = name
         self.description = description
         self.profile = prof
@@ -157,8 +154,9 @@ class RevolutionObject(KnownObject):
         self.volume_cm3 = float(vol.sum())
         hc = float(mom.sum() / vol.sum())
         self.solid_centroid_cm = np.array([TABLE_CENTRE_XY_CM[0], TABLE_CENTRE_XY_CM[1], -hc])
-        self.extent_cm = np.array(sorted([self.height_cm, self.max_diameter_cm,
-                                          self.max_diameter_cm], reverse=True))
+        self.extent_cm = np.array(
+            sorted([self.height_cm, self.max_diameter_cm, self.max_diameter_cm], reverse=True)
+        )
 
     # --- geometry in the (rho, h) half-plane
     def radius_at(self, h_cm: np.ndarray) -> np.ndarray:
@@ -194,8 +192,7 @@ class RevolutionObject(KnownObject):
         rho0, rho1 = self._poly[:-1, 0], self._poly[1:, 0]
         return math.pi * (rho0 + rho1) * self._seg_len
 
-    def surface_points(self, n: int, rng: np.random.Generator, *,
-                       include_bottom: bool = True) -> np.ndarray:
+    def surface_points(self, n: int, rng: np.random.Generator, *, include_bottom: bool = True) -> np.ndarray:
         """(n, 3) points uniform over the surface, tracker frame cm."""
         areas = self._areas().copy()
         if not include_bottom:
@@ -253,8 +250,7 @@ class SphereObject(KnownObject):
         out = np.linalg.norm(pts - self.solid_centroid_cm, axis=1) - self.radius_cm
         return out[0] if single else out  # type: ignore[return-value]
 
-    def surface_points(self, n: int, rng: np.random.Generator, *,
-                       include_bottom: bool = True) -> np.ndarray:
+    def surface_points(self, n: int, rng: np.random.Generator, *, include_bottom: bool = True) -> np.ndarray:
         v = rng.normal(size=(int(n), 3))
         v /= np.linalg.norm(v, axis=1, keepdims=True)
         if not include_bottom:
@@ -305,8 +301,7 @@ class BoxObject(KnownObject):
         out = outside + inside
         return out[0] if single else out  # type: ignore[return-value]
 
-    def surface_points(self, n: int, rng: np.random.Generator, *,
-                       include_bottom: bool = True) -> np.ndarray:
+    def surface_points(self, n: int, rng: np.random.Generator, *, include_bottom: bool = True) -> np.ndarray:
         sx, sy, sz = self.size_cm
         # faces: -x, +x, -y, +y, top (-z), bottom (+z)
         areas = np.array([sy * sz, sy * sz, sx * sz, sx * sz, sx * sy, sx * sy])
@@ -323,8 +318,9 @@ class BoxObject(KnownObject):
         """Distance (cm) from the vertical axis to the side at angle `theta`."""
         c, s = np.abs(np.cos(theta)), np.abs(np.sin(theta))
         with np.errstate(divide="ignore"):
-            return np.minimum(np.where(c > 1e-12, self._half[0] / c, np.inf),
-                              np.where(s > 1e-12, self._half[1] / s, np.inf))
+            return np.minimum(
+                np.where(c > 1e-12, self._half[0] / c, np.inf), np.where(s > 1e-12, self._half[1] / s, np.inf)
+            )
 
     @property
     def side_length_cm(self) -> float:
@@ -360,14 +356,17 @@ def _bottle_profile() -> list[tuple[float, float]]:
 
 def _build() -> dict[str, KnownObject]:
     objs: list[KnownObject] = [
-        RevolutionObject("bottle", "wine bottle, 30 cm tall, 7.5 cm body, 2.8 cm neck, lip",
-                         _bottle_profile()),
-        RevolutionObject("mug", "mug without handle, 10 cm tall, 8 cm across, rounded foot",
-                         [(0.0, 3.7), (0.3, 4.0), (10.0, 4.0)]),
+        RevolutionObject(
+            "bottle", "wine bottle, 30 cm tall, 7.5 cm body, 2.8 cm neck, lip", _bottle_profile()
+        ),
+        RevolutionObject(
+            "mug",
+            "mug without handle, 10 cm tall, 8 cm across, rounded foot",
+            [(0.0, 3.7), (0.3, 4.0), (10.0, 4.0)],
+        ),
         BoxObject("box", "box 8 x 12 cm footprint, 6 cm tall", (8.0, 12.0, 6.0)),
         SphereObject("sphere", "ball of 10 cm diameter", 5.0),
-        RevolutionObject("cylinder", "can, 15 cm tall, 6.6 cm across",
-                         [(0.0, 3.3), (15.0, 3.3)]),
+        RevolutionObject("cylinder", "can, 15 cm tall, 6.6 cm across", [(0.0, 3.3), (15.0, 3.3)]),
     ]
     return {o.name: o for o in objs}
 
@@ -384,4 +383,5 @@ def get_object(name: str) -> KnownObject:
         return _OBJECTS[str(name).strip().lower()]
     except KeyError:
         raise ConfigurationError(
-            f"object {name!r} is not known, expected one of {', '.join(OBJECTS)}") from None
+            f"object {name!r} is not known, expected one of {', '.join(OBJECTS)}"
+        ) from None

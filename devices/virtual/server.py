@@ -31,8 +31,14 @@ class VirtualLibertyServer:
     served and connections dropped by the drop fault.
     """
 
-    def __init__(self, host: str = "127.0.0.1", port: int = 0, *,
-                 device: VirtualLiberty | None = None, **virtual_liberty_kwargs: Any) -> None:
+    def __init__(
+        self,
+        host: str = "127.0.0.1",
+        port: int = 0,
+        *,
+        device: VirtualLiberty | None = None,
+        **virtual_liberty_kwargs: Any,
+    ) -> None:
         self.device = device if device is not None else VirtualLiberty(**virtual_liberty_kwargs)
         try:
             self._listener = socket.create_server((host, int(port)))
@@ -55,8 +61,7 @@ class VirtualLibertyServer:
     def start(self) -> VirtualLibertyServer:
         """Serve in a background thread."""
         if self._thread is None:
-            self._thread = threading.Thread(target=self._run, name="graspmap-virtual-liberty",
-                                            daemon=True)
+            self._thread = threading.Thread(target=self._run, name="graspmap-virtual-liberty", daemon=True)
             self._thread.start()
         return self
 
@@ -137,6 +142,7 @@ class VirtualLibertyServer:
     def __enter__(self) -> VirtualLibertyServer:
         return self.start()
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
         self.close()
