@@ -152,11 +152,69 @@ def time_octomap(n: int) -> dict[str, Any]:
     )
 
 
+def write_bench_csv(path: str | Path, rows: int, quaternions: bool = False) -> float:
+    """Write a recorder-format samples CSV of `rows` rows (3 stations at 240 Hz, float32 positions
+    widened as the decoder does); returns the seconds the writing took."""
+    from devices.io.csv import columns_for, format_rows
+    from devices.samples import SampleBatch
+
+    rng = np.random.default_rng(0)
+    n = int(rows)
+    t = np.arange(n) // 3 / 240.0
+    st = np.arange(n) % 3 + 1
+    xyz = rng.normal(30, 5, size=(n, 3)).astype(np.float32).astype(np.float64)
+    q = None
+    if quaternions:
+        q = rng.normal(size=(n, 4)).astype(np.float32).astype(np.float64)
+    batch = SampleBatch.from_arrays(t, st, xyz, frame=np.arange(n) // 3, flags=np.zeros(n), quat_wxyz=q)
+    cols = columns_for(batch, None)
+    t0 = time.perf_counter()
+    with open(path, "w", encoding="ascii") as f:
+        f.write(",".join(cols) + "\n")
+        step = 100_000
+        for i in range(0, n, step):
+            f.write(format_rows(batch.select(slice(i, i + step)), cols))  # type: ignore[arg-type]
+    return time.perf_counter() - t0
+
+
+def bench_load(
+    rows: int = 2_600_000, directory: str | Path | None = None, quaternions: bool = False, repeat: int = 1
+) -> dict[str, float]:
+    """Write a samples CSV of `rows` rows as the recorder does, time `load_samples` on it.
+
+    Returns {"rows", "bytes", "write_s", "load_s" (best of `repeat` loads), "first_load_s" (the
+    first load in this process includes pyarrow's start-up), "rows_per_s"}; the file is deleted.
+    """
+    from devices.errors import RecordingError
+    from devices.io.csv import load_samples
+
+    n = int(rows)
+    times: list[float] = []
+    with tempfile.TemporaryDirectory(dir=directory) as tmp:
+        out = Path(tmp) / "bench.csv"
+        write_s = write_bench_csv(out, n, quaternions)
+        size = out.stat().st_size
+        for _ in range(max(1, int(repeat))):
+            t0 = time.perf_counter()
+            loaded = load_samples(out)
+            times.append(time.perf_counter() - t0)
+            if loaded.rows != n:
+                raise RecordingError(f"bench: loaded {loaded.rows} rows, expected {n}")
+            del loaded
+    load_s = min(times)
+    return {
+        "rows": float(n),
+        "bytes": float(size),
+        "write_s": write_s,
+        "load_s": load_s,
+        "first_load_s": times[0],
+        "rows_per_s": n / load_s,
+    }
+
+
 def time_load(rows: int, repeat: int = 1) -> dict[str, Any]:
     """`load_samples` on a recorder-format CSV of `rows` rows (10 columns, exact repr floats), best
     of `repeat`, against issue 2's target of 2.6 million rows per second (ratio <= 1 meets it)."""
-    from devices.recording import bench_load
-
     res = bench_load(rows, repeat=repeat)
     row = _row(
         "load_samples, recorder CSV",
@@ -179,7 +237,6 @@ def time_replay(rows: int) -> dict[str, Any]:
     import queue as _queue
 
     from devices.acquisition import AcquisitionThread
-    from devices.recording import write_bench_csv
     from devices.replay import ReplaySource
     from devices.samples import SampleBatch
 

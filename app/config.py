@@ -1,7 +1,8 @@
 """The experiment configuration: one frozen dataclass, loaded from TOML, overridden by CLI flags.
 
 Precedence: defaults < TOML file < flags. The effective config is saved beside every recording
-(`session.toml`) by `to_toml`, and `load_config` reads that file back.
+(`session.toml`) by `config_to_toml` (the one TOML writer, `devices.io.toml`), and `load_config`
+reads that file back.
 """
 
 from __future__ import annotations
@@ -13,6 +14,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from devices.io.toml import to_toml
 
 
 class ConfigError(ValueError):
@@ -257,7 +260,7 @@ def load_config(
 ) -> ExperimentConfig:
     """Defaults, then the TOML file at `path` (if any), then `overrides` (flag values; None = unset).
 
-    A `session.toml` written by `to_toml` loads too: its `[config]` table is used.
+    A `session.toml` written by `config_to_toml` loads too: its `[config]` table is used.
     """
     cfg = ExperimentConfig()
     if path is not None:
@@ -276,34 +279,6 @@ def load_config(
         if given:
             cfg = config_from_mapping(given, cfg, source="command line")
     return cfg
-
-
-def _toml_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int | float):
-        return repr(v)
-    if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(v, list | tuple):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    raise TypeError(f"cannot write {v!r} as TOML")
-
-
-def to_toml(tables: Mapping[str, Mapping[str, Any]]) -> str:
-    """Write simple nested tables (values: bool, number, str, lists of those, one level of sub-tables)."""
-    lines: list[str] = []
-    for name, table in tables.items():
-        plain = {k: v for k, v in table.items() if not isinstance(v, Mapping)}
-        subs = {k: v for k, v in table.items() if isinstance(v, Mapping)}
-        lines.append(f"[{name}]")
-        lines += [f"{k} = {_toml_value(v)}" for k, v in plain.items()]
-        lines.append("")
-        for sub, st in subs.items():
-            lines.append(f"[{name}.{sub}]")
-            lines += [f'"{k}" = {_toml_value(v)}' for k, v in st.items()]
-            lines.append("")
-    return "\n".join(lines)
 
 
 def config_to_toml(cfg: ExperimentConfig) -> str:

@@ -95,7 +95,7 @@ class Session:
 
     source_factory: makes a fresh source (driver, replay...) honouring the source read contract.
     streamer: where the state goes (a disabled streamer logs nothing).
-    recorder: an acquisition listener (devices.recording.SessionRecorder) closed at the end, or None.
+    recorder: an acquisition listener (devices.io.recorder.SessionRecorder) closed at the end, or None.
     seconds: stop once the device clock reaches this many seconds (None: until the source ends or
         Ctrl-C). Samples at or after it are left out of the map and of the listeners (the recorded
         samples.csv), so the session is exactly that long and its replay maps the same samples;

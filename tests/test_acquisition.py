@@ -19,7 +19,8 @@ import pytest
 
 from devices.acquisition import ERROR_KIND, AcquisitionThread
 from devices.errors import LinkError, ProtocolError
-from devices.recording import SessionRecorder, load_samples
+from devices.io.csv import load_samples
+from devices.io.recorder import SessionRecorder
 from devices.replay import ReplaySource
 from devices.samples import DeviceEvent, SampleBatch
 
@@ -262,7 +263,7 @@ def test_live_session_with_link_drops_records_and_queues_everything(tmp_path: Pa
     every sample reaches both the recorder and the queue, and raw.bin decodes to samples.csv."""
     server = pytest.importorskip("devices.virtual.server")
     from devices.driver import LibertyDriver
-    from devices.replay import redecode_raw
+    from devices.io.raw import redecode_raw
     from devices.virtual.device import Faults
 
     q: queue.Queue[Any] = queue.Queue(maxsize=50)

@@ -9,6 +9,7 @@ import pytest
 
 from app.bench import (
     ORIGIN_CM,
+    bench_load,
     exploration_samples,
     format_table,
     octomap_available,
@@ -18,6 +19,11 @@ from app.bench import (
 from app.cli import main
 from mapping.grid import GridSpec, ProbabilisticMap
 from mapping.sensor_models import PaperModel
+
+
+def test_bench_load_reads_back_every_row_it_wrote() -> None:
+    out = bench_load(3000)
+    assert out["rows"] == 3000 and out["load_s"] > 0 and out["bytes"] > 3000 * 40
 
 
 def test_python_loop_matches_the_vectorised_map() -> None:

@@ -121,7 +121,7 @@ def test_demo_headless_to_rrd_and_export(tmp_path: Path) -> None:
     final_plot = _last_row(chunks["/plots/occupied_cells"], "update", "Scalars:scalars")
     assert final_plot[0] == float(export["occupied_count"])
     # every recorded thumb sample was streamed, in batches (not one row per chunk)
-    from devices.recording import load_samples
+    from devices.io.csv import load_samples
 
     recorded = load_samples(tmp_path / "session").batch
     thumb = [ch for ch in chunks["/world/fingers/thumb"] if not ch.is_static]

@@ -199,6 +199,8 @@ def test_console_process_end_to_end(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr
     assert "samples read: 1202" in proc.stdout
     assert out.is_file()
+    # the loader's warning (the NaN row) reaches stderr once, not once per layer
+    assert proc.stderr.count("row(s) with a NaN or infinite time or coordinate skipped") == 1, proc.stderr
 
 
 def shipped_samples() -> list[Path]:

@@ -18,7 +18,8 @@ from app.config import ExperimentConfig, config_to_toml
 from app.pipeline import Progress, Session
 from app.sinks import add_sink_args, open_output
 from app.streaming import RerunStreamer, make_blueprint
-from devices.recording import SessionRecorder, load_samples
+from devices.io.csv import load_samples
+from devices.io.recorder import SessionRecorder
 from devices.replay import ReplaySource
 from devices.samples import DeviceEvent, SampleBatch
 

@@ -12,15 +12,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from devices import recording
 from devices.errors import RecordingError
-from devices.recording import (
-    LoadedSamples,
-    SessionRecorder,
-    load_samples,
-    new_session_dir,
-    read_session,
-)
+from devices.io import csv as samples_csv
+from devices.io.csv import LoadedSamples, load_samples
+from devices.io.recorder import SessionRecorder
+from devices.io.session import new_session_dir, read_session
 from devices.samples import DeviceEvent, SampleBatch
 
 CONFIG = '[config]\nside_cm = 35.0\norigin_cm = [12.5, -17.5, -33.0]\n\n[config.fingers]\n"1" = "thumb"\n'
@@ -244,7 +240,7 @@ def test_line_numbers_count_blank_lines(tmp_path: Path) -> None:
 
 
 def test_bad_value_deep_in_a_large_file_is_located(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(recording, "_CHUNK_BYTES", 4096)  # many pieces: the error is in a late one
+    monkeypatch.setattr(samples_csv, "_CHUNK_BYTES", 4096)  # many pieces: the error is in a late one
     p = bad_file(tmp_path, 4321, "0.5,1,2,3,4q", total=5000)
     with pytest.raises(RecordingError, match=r"^line 4321 of run.csv: z_cm is '4q'"):
         load_samples(p)
@@ -329,17 +325,12 @@ def test_partial_last_line_of_a_plain_csv(tmp_path: Path) -> None:
 
 
 def test_progress_is_reported_for_large_files(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(recording, "_CHUNK_BYTES", 2048)
+    monkeypatch.setattr(samples_csv, "_CHUNK_BYTES", 2048)
     p = write(tmp_path, HEADER + "\n" + "\n".join(good_rows(2000)) + "\n")
     seen: list[float] = []
     loaded: LoadedSamples = load_samples(p, progress=seen.append)
     assert loaded.rows == 2000
     assert len(seen) > 5 and seen == sorted(seen) and seen[-1] == 1.0 and 0 < seen[0] < 1
-
-
-def test_bench_load_runs() -> None:
-    out = recording.bench_load(3000)
-    assert out["rows"] == 3000 and out["load_s"] > 0
 
 
 def test_identity_and_decoder_settings_can_come_from_events(tmp_path: Path) -> None:
@@ -394,7 +385,7 @@ def test_arrays_grow_when_later_rows_are_shorter_than_the_first(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     # the output arrays are sized from the first piece's bytes per row; short rows later overflow it
-    monkeypatch.setattr(recording, "_CHUNK_BYTES", 4096)
+    monkeypatch.setattr(samples_csv, "_CHUNK_BYTES", 4096)
     pad = "x" * 200
     long_rows = [f"{i},1,{i}.5,2,3,{pad}" for i in range(100)]
     short_rows = [f"{i},2,{i}.25,2,3," for i in range(100, 20_000)]
@@ -408,7 +399,7 @@ def test_arrays_grow_when_later_rows_are_shorter_than_the_first(
 
 
 def test_station_as_float_in_a_late_piece_only(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(recording, "_CHUNK_BYTES", 1024)
+    monkeypatch.setattr(samples_csv, "_CHUNK_BYTES", 1024)
     rows = good_rows(2000)
     rows[1500] = "15.0,3.0,1,2,3"
     loaded = load_samples(write(tmp_path, HEADER + "\n" + "\n".join(rows) + "\n"))

@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 
 from devices.errors import ConfigurationError, RecordingError
-from devices.recording import SessionRecorder, load_samples
+from devices.io.csv import load_samples
+from devices.io.recorder import SessionRecorder
 from devices.replay import ReplaySource
 from devices.samples import SampleBatch
 
@@ -140,7 +141,7 @@ def test_bad_arguments(tmp_path: Path) -> None:
 def test_redecode_raw_gives_the_samples_of_samples_csv(tmp_path: Path) -> None:
     """raw.bin written through the recorder decodes again to exactly what samples.csv holds."""
     from devices import protocol
-    from devices.replay import redecode_raw
+    from devices.io.raw import redecode_raw
 
     rng = np.random.default_rng(6)
     items = [2, 7, 8, 9, 11, 1]
@@ -203,7 +204,7 @@ def test_redecode_raw_of_a_live_session_with_line_faults(tmp_path: Path, mode: d
 
     from devices.acquisition import AcquisitionThread
     from devices.driver import LibertyDriver
-    from devices.replay import redecode_raw
+    from devices.io.raw import redecode_raw
     from devices.virtual.device import Faults
 
     faults = Faults(garbage_rate=0.05, truncate_rate=0.02, gap_rate=0.02, flag_rate=0.02)

@@ -20,7 +20,7 @@ from app.config import ExperimentConfig, config_to_toml
 from app.pipeline import POSE_STREAM_HZ, Session
 from app.sinks import add_sink_args, open_output
 from app.streaming import RerunStreamer, make_blueprint
-from devices.recording import SessionRecorder
+from devices.io.recorder import SessionRecorder
 from devices.replay import ReplaySource
 from devices.samples import SampleBatch
 from devices.virtual import hand

@@ -17,14 +17,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from devices.recording import load_samples, read_session
+from devices.io.csv import load_samples
+from devices.io.session import read_session
 
 REPO = Path(__file__).resolve().parents[1]
 
 CHILD = r"""
 import queue, sys
 from devices.acquisition import AcquisitionThread
-from devices.recording import SessionRecorder
+from devices.io.recorder import SessionRecorder
 from devices.replay import ReplaySource
 
 csv, out, speed = sys.argv[1], sys.argv[2], float(sys.argv[3])
@@ -45,7 +46,7 @@ LIVE_CHILD = r"""
 import queue, sys
 from devices.acquisition import AcquisitionThread
 from devices.driver import LibertyDriver
-from devices.recording import SessionRecorder
+from devices.io.recorder import SessionRecorder
 from devices.virtual.server import VirtualLibertyServer
 
 out = sys.argv[1]
@@ -151,7 +152,7 @@ def test_sigkill_mid_session_leaves_a_loadable_session(tmp_path: Path) -> None:
 def test_sigkill_of_a_live_session_through_the_driver(tmp_path: Path) -> None:
     pytest.importorskip("devices.driver")
     pytest.importorskip("devices.virtual.server")
-    from devices.replay import redecode_raw
+    from devices.io.raw import redecode_raw
 
     session = tmp_path / "live"
     reported = run_and_kill([str(session)], min_rows=480, child=LIVE_CHILD)  # about 1 s at 240 Hz

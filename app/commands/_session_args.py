@@ -96,7 +96,7 @@ def session_config(args: argparse.Namespace, **overrides: Any) -> ExperimentConf
 
 def session_directory(args: argparse.Namespace, *, record: bool) -> Path | None:
     """The session directory: --record DIR, or a new dir under recordings/ when recording."""
-    from devices.recording import new_session_dir
+    from devices.io.session import new_session_dir
 
     if args.record is not None:
         return Path(args.record)
@@ -189,7 +189,7 @@ def run_session(
     driver sends its raw bytes). With --serve, the process keeps serving after the session until
     Ctrl-C so the web viewer can still load the data.
     """
-    from devices.recording import SessionRecorder
+    from devices.io.recorder import SessionRecorder
 
     session_dir = session_directory(args, record=record)
     recorder = None
@@ -198,7 +198,7 @@ def run_session(
         recorder = SessionRecorder(session_dir, config_toml=config_to_toml(cfg), identity=identity)
     out_dir = session_dir
     if out_dir is None and not (args.save or args.serve or args.connect or args.headless):
-        from devices.recording import new_session_dir
+        from devices.io.session import new_session_dir
 
         out_dir = new_session_dir(RECORDINGS_ROOT)
     output = None

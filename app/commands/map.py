@@ -132,7 +132,7 @@ def run(args: argparse.Namespace) -> int:
     """Load, preprocess, map, summarise, export. Known failures raise (main prints one line)."""
     from app.export import export_npz, summary_lines
     from app.preprocess import SamplePreprocessor
-    from devices.recording import load_samples
+    from devices.io.csv import load_samples
 
     for out in (args.export, args.ply):
         if out is not None and not (out.parent if str(out.parent) else Path(".")).is_dir():
@@ -153,8 +153,6 @@ def run(args: argparse.Namespace) -> int:
     )
     progress = StderrProgress(sys.stderr, "graspmap map", enabled=not args.no_progress)
     loaded = load_samples(args.recording, progress=lambda f: progress("reading", f))
-    for w in loaded.warnings:
-        print(f"graspmap map: warning: {w}", file=sys.stderr)
     prepared = SamplePreprocessor(cfg).process(loaded.batch)
     pmap, totals, history, history_t = build_map(
         cfg,

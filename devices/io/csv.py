@@ -1,25 +1,18 @@
-"""Lossless session recording (samples.csv, raw.bin, session.toml, events.jsonl) and CSV loading.
+"""Samples CSV, written and read: the recorder's row format and `load_samples`, fast and exact.
 
-The recorder is an acquisition listener that writes every batch as it arrives; `load_samples` reads a
-samples CSV or a session directory back into one `SampleBatch`, fast (pyarrow) and with exact values.
+The writer side (`columns_for`, `format_rows`) prints floats with `repr`, so every value reads back
+bit for bit; `load_samples` reads a samples CSV or a session directory back into one `SampleBatch`
+(pyarrow, in pieces) and names the first bad line when the file is not what it should be.
 """
 
 from __future__ import annotations
 
-import datetime as _dt
 import itertools
-import json
 import logging
 import math
-import os
-import re
-import threading
-import time
-import tomllib
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import TracebackType
 from typing import Any
 
 import numpy as np
@@ -27,7 +20,8 @@ import pyarrow as pa
 import pyarrow.csv as pacsv
 
 from devices.errors import RecordingError
-from devices.samples import DeviceEvent, SampleBatch
+from devices.io.session import SAMPLES_NAME, SESSION_NAME
+from devices.samples import SampleBatch
 
 log = logging.getLogger(__name__)
 
@@ -37,108 +31,18 @@ BASE_COLUMNS: tuple[str, ...] = ("time_s", "sensor", "x_cm", "y_cm", "z_cm")
 INT_COLUMNS: tuple[str, ...] = ("frame", "flags", "distortion", "stylus", "sync")
 QUAT_COLUMNS: tuple[str, ...] = ("qw", "qx", "qy", "qz")
 EULER_COLUMNS: tuple[str, ...] = ("az_deg", "el_deg", "roll_deg")
-SAMPLES_NAME = "samples.csv"
-RAW_NAME = "raw.bin"
-SESSION_NAME = "session.toml"
-EVENTS_NAME = "events.jsonl"
-#: Version of the session directory layout written into session.toml.
-FORMAT_VERSION = 1
 
 _FLOAT_COLUMNS = frozenset(("time_s", "x_cm", "y_cm", "z_cm", *QUAT_COLUMNS, *EULER_COLUMNS))
 _CHUNK_BYTES = 32 << 20  # parse in pieces this large so long loads can report progress
 _BLOCK_BYTES = 4 << 20  # pyarrow's unit of parallel work inside a piece
 
 
-def _graspmap_version() -> str:
-    try:
-        from importlib.metadata import version
-
-        return version("graspmap")
-    except Exception:  # not installed (a source checkout run in place)
-        return "unknown"
+# ------------------------------------------------------------------------------------------ writing
 
 
-def new_session_dir(root: str | Path = "recordings", now: _dt.datetime | None = None) -> Path:
-    """Create and return a fresh `root/<YYYY-MM-DDTHH-MM-SS>[-N]/`; never reuses an existing one."""
-    root_p = Path(root)
-    root_p.mkdir(parents=True, exist_ok=True)
-    stamp = (now or _dt.datetime.now()).strftime("%Y-%m-%dT%H-%M-%S")
-    for n in range(10_000):
-        candidate = root_p / (stamp if n == 0 else f"{stamp}-{n}")
-        try:
-            candidate.mkdir()
-        except FileExistsError:
-            continue
-        return candidate
-    raise RecordingError(f"cannot create a new session directory under {root_p}: 10000 names taken")
-
-
-# --------------------------------------------------------------------------------------------- TOML
-
-
-def _toml_str(s: str) -> str:
-    out = ['"']
-    for ch in s:
-        if ch == '"':
-            out.append('\\"')
-        elif ch == "\\":
-            out.append("\\\\")
-        elif ch == "\n":
-            out.append("\\n")
-        elif ch == "\r":
-            out.append("\\r")
-        elif ch == "\t":
-            out.append("\\t")
-        elif ord(ch) < 0x20 or ord(ch) == 0x7F:
-            out.append(f"\\u{ord(ch):04x}")
-        else:
-            out.append(ch)
-    out.append('"')
-    return "".join(out)
-
-
-def _toml_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        if math.isnan(v):
-            return "nan"
-        if math.isinf(v):
-            return "inf" if v > 0 else "-inf"
-        return repr(v)
-    if isinstance(v, str):
-        return _toml_str(v)
-    if isinstance(v, Sequence):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    return _toml_str(str(v))
-
-
-def _toml_table(name: str, table: Mapping[str, Any]) -> list[str]:
-    lines = [f"[{name}]"]
-    subs: list[tuple[str, Mapping[str, Any]]] = []
-    for k, v in table.items():
-        if v is None:
-            continue
-        if isinstance(v, Mapping):
-            subs.append((k, v))
-        else:
-            lines.append(f"{_toml_key(k)} = {_toml_value(v)}")
-    lines.append("")
-    for k, sub in subs:
-        lines += _toml_table(f"{name}.{_toml_key(k)}", sub)
-    return lines
-
-
-def _toml_key(k: str) -> str:
-    return k if re.fullmatch(r"[A-Za-z0-9_-]+", k) else _toml_str(k)
-
-
-# ----------------------------------------------------------------------------------------- recorder
-
-
-def _columns_for(batch: SampleBatch | None, decoder_info: Mapping[str, Any] | None) -> list[str]:
+def columns_for(batch: SampleBatch | None, decoder_info: Mapping[str, Any] | None) -> list[str]:
+    """The recorder's header for `batch` (orientation columns when it has them), or, before any
+    batch, for the decoder's output items (7: quaternion, 4 or 5: Euler angles)."""
     cols = [*BASE_COLUMNS, *INT_COLUMNS]
     if batch is not None:
         has_quat, has_euler = batch.quat_wxyz is not None, batch.euler_deg is not None
@@ -176,237 +80,7 @@ def format_rows(batch: SampleBatch, columns: Sequence[str]) -> str:
     return "".join([fmt % row for row in zip(*parts, strict=True)])
 
 
-class SessionRecorder:
-    """Writes a session directory as acquisition goes; an acquisition listener and a context manager.
-
-    Files: `samples.csv` (every sample, exact values), `raw.bin` (every byte read from the port),
-    `session.toml` (the experiment config, plus a `[session]` table: start/end time, identity,
-    graspmap version, decoder settings for raw.bin, counts), `events.jsonl` (device events, each
-    with the raw.bin offset and samples.csv row count when it was seen).
-    Each batch and each raw chunk is written to the OS at once (so SIGKILL loses at most the write in
-    flight); files are fsync-ed at most once per `fsync_interval_s` while data flows, and at close.
-    Thread-safe: the acquisition thread calls `on_*`, any thread may call `close`.
-    """
-
-    def __init__(
-        self,
-        directory: str | Path | None = None,
-        *,
-        config_toml: str,
-        identity: str = "",
-        decoder_info: Mapping[str, Any] | None = None,
-        fsync_interval_s: float = 1.0,
-    ) -> None:
-        self.directory = new_session_dir() if directory is None else Path(directory)
-        try:
-            self.directory.mkdir(parents=True, exist_ok=True)
-        except OSError as err:
-            raise RecordingError(f"cannot create session directory {self.directory}: {err}") from err
-        samples = self.directory / SAMPLES_NAME
-        if samples.exists() and samples.stat().st_size > 0:
-            raise RecordingError(f"{samples} already holds a recording, expected a new session directory")
-        try:
-            parsed = tomllib.loads(config_toml)
-        except tomllib.TOMLDecodeError as err:
-            raise RecordingError(f"config_toml is not valid TOML ({err}), expected a [config] table") from err
-        if "session" in parsed:
-            raise RecordingError("config_toml already has a [session] table, expected only the config")
-        self.config_toml = config_toml
-        self.identity = identity
-        self.decoder_info: dict[str, Any] = dict(decoder_info or {})
-        self.fsync_interval_s = float(fsync_interval_s)
-        self.start_time = _dt.datetime.now().astimezone()
-        self.rows = 0
-        self.batches = 0
-        self.raw_bytes = 0
-        self.events = 0
-        self.event_counts: dict[str, int] = {}
-        self.closed = False
-        self._lock = threading.Lock()
-        self._columns: list[str] | None = None
-        self._mismatch_logged = False
-        try:
-            self._samples = open(samples, "w", encoding="ascii", newline="\n")  # noqa: SIM115
-            self._raw = open(self.directory / RAW_NAME, "wb")  # noqa: SIM115
-            self._events = open(self.directory / EVENTS_NAME, "w", encoding="utf-8")  # noqa: SIM115
-        except OSError as err:
-            raise RecordingError(f"cannot create files in {self.directory}: {err}") from err
-        self._last_fsync = time.monotonic()
-        self._write_session(final=False)
-        if self.decoder_info.get("items"):
-            self._start_samples(None)
-
-    # --- listener interface
-    def on_batch(self, batch: SampleBatch) -> None:
-        """Append `batch` to samples.csv and hand it to the OS."""
-        if not len(batch):
-            return
-        with self._lock:
-            self._check_open()
-            if self._columns is None:
-                self._start_samples(batch)
-            cols = self._columns
-            assert cols is not None
-            if not self._mismatch_logged and (
-                (QUAT_COLUMNS[0] in cols) != (batch.quat_wxyz is not None)
-                or (EULER_COLUMNS[0] in cols) != (batch.euler_deg is not None)
-            ):
-                self._mismatch_logged = True
-                log.warning(
-                    "orientation columns of a batch differ from the samples.csv header %s; "
-                    "missing values are written as nan, extra ones are not recorded",
-                    cols,
-                )
-            self._write(self._samples, format_rows(batch, cols))
-            self.rows += len(batch)
-            self.batches += 1
-            self._maybe_fsync()
-
-    def on_raw(self, data: bytes) -> None:
-        """Append bytes read from the port to raw.bin, unchanged."""
-        if not data:
-            return
-        with self._lock:
-            self._check_open()
-            self._write(self._raw, data)
-            self.raw_bytes += len(data)
-            self._maybe_fsync()
-
-    def on_event(self, event: DeviceEvent) -> None:
-        """Append a device event to events.jsonl.
-
-        An `identity` event fills in the identity when none was given; a `configured` event whose
-        data holds `items` (and `format`) fills in the decoder settings when none were given; both
-        rewrite session.toml at once.
-        """
-        with self._lock:
-            if self.closed:
-                return  # events may trail the end of a session (e.g. "end"): not an error
-            # raw_offset: where in raw.bin the event happened (redecode_raw cuts raw.bin there)
-            rec = {
-                "kind": event.kind,
-                "message": event.message,
-                "t_s": event.t_s,
-                "data": event.data,
-                "host_t_s": time.monotonic(),
-                "raw_offset": self.raw_bytes,
-                "rows": self.rows,
-            }
-            line = json.dumps(rec, default=str, allow_nan=True) + "\n"
-            self._write(self._events, line)
-            self.events += 1
-            self.event_counts[event.kind] = self.event_counts.get(event.kind, 0) + 1
-            changed = False
-            if event.kind == "identity" and not self.identity and event.message:
-                self.identity, changed = str(event.message), True
-            if event.kind == "configured" and "items" in event.data and not self.decoder_info:
-                self.decoder_info = {
-                    k: v
-                    for k, v in event.data.items()
-                    if isinstance(v, str | int | float | bool | list | tuple)
-                }
-                changed = True
-            if changed:
-                self._write_session(final=False)
-
-    def tick(self) -> None:
-        """Fsync if one is due (the acquisition thread calls this on every loop turn)."""
-        with self._lock:
-            if not self.closed:
-                self._maybe_fsync()
-
-    def close(self) -> None:
-        """Flush, fsync and close every file; rewrite session.toml with the end time and counts."""
-        with self._lock:
-            if self.closed:
-                return
-            if self._columns is None:
-                self._start_samples(None)  # a session without samples still has a loadable header
-            self.closed = True
-            for f in (self._samples, self._raw, self._events):
-                try:
-                    f.flush()
-                    os.fsync(f.fileno())
-                finally:
-                    f.close()
-            self._write_session(final=True)
-
-    def __enter__(self) -> SessionRecorder:
-        return self
-
-    def __exit__(
-        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
-    ) -> None:
-        self.close()
-
-    # --- internals
-    def _check_open(self) -> None:
-        if self.closed:
-            raise RecordingError(f"session recorder for {self.directory} is closed")
-
-    def _start_samples(self, batch: SampleBatch | None) -> None:
-        self._columns = _columns_for(batch, self.decoder_info)
-        self._write(self._samples, ",".join(self._columns) + "\n")
-
-    def _write(self, f: Any, data: str | bytes) -> None:
-        try:
-            f.write(data)
-            f.flush()
-        except OSError as err:
-            raise RecordingError(f"cannot write to {f.name}: {err}") from err
-
-    def _maybe_fsync(self) -> None:
-        now = time.monotonic()
-        if now - self._last_fsync < self.fsync_interval_s:
-            return
-        self._last_fsync = now
-        try:
-            for f in (self._samples, self._raw, self._events):
-                os.fsync(f.fileno())
-        except OSError as err:
-            raise RecordingError(f"cannot sync files in {self.directory}: {err}") from err
-
-    def _write_session(self, *, final: bool) -> None:
-        session: dict[str, Any] = {
-            "format_version": FORMAT_VERSION,
-            "start_time": self.start_time.isoformat(timespec="milliseconds"),
-            "identity": self.identity,
-            "graspmap_version": _graspmap_version(),
-            "samples_file": SAMPLES_NAME,
-            "raw_file": RAW_NAME,
-        }
-        if final:
-            session["end_time"] = _dt.datetime.now().astimezone().isoformat(timespec="milliseconds")
-            session["rows"] = self.rows
-            session["batches"] = self.batches
-            session["raw_bytes"] = self.raw_bytes
-            session["events"] = dict(sorted(self.event_counts.items()))
-        session["decoder"] = self.decoder_info
-        text = self.config_toml.rstrip("\n") + "\n\n" + "\n".join(_toml_table("session", session))
-        path = self.directory / SESSION_NAME
-        tmp = path.with_name(SESSION_NAME + ".tmp")
-        try:
-            with open(tmp, "w", encoding="utf-8") as f:
-                f.write(text)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except OSError as err:
-            raise RecordingError(f"cannot write {path}: {err}") from err
-
-
-def read_session(directory: str | Path) -> dict[str, Any]:
-    """The parsed session.toml of a session directory (raises RecordingError if missing or invalid)."""
-    path = Path(directory) / SESSION_NAME
-    try:
-        return tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise RecordingError(f"{path} does not exist, expected a session directory") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
-        raise RecordingError(f"{path} is not valid TOML: {err}") from err
-
-
-# ------------------------------------------------------------------------------------------ loading
+# ------------------------------------------------------------------------------------------ reading
 
 
 @dataclass(frozen=True)
@@ -784,59 +458,3 @@ def _line_text(data: np.ndarray, body_start: int, lineno: int) -> str:
     start = 0 if lineno == 1 else int(nl[lineno - 2]) + 1
     end = int(nl[lineno - 1]) if lineno - 1 < nl.size else len(data)
     return bytes(data[start:end]).decode("utf-8", errors="replace").rstrip("\r")
-
-
-def write_bench_csv(path: str | Path, rows: int, quaternions: bool = False) -> float:
-    """Write a recorder-format samples CSV of `rows` rows (3 stations at 240 Hz, float32 positions
-    widened as the decoder does); returns the seconds the writing took."""
-    rng = np.random.default_rng(0)
-    n = int(rows)
-    t = np.arange(n) // 3 / 240.0
-    st = np.arange(n) % 3 + 1
-    xyz = rng.normal(30, 5, size=(n, 3)).astype(np.float32).astype(np.float64)
-    q = None
-    if quaternions:
-        q = rng.normal(size=(n, 4)).astype(np.float32).astype(np.float64)
-    batch = SampleBatch.from_arrays(t, st, xyz, frame=np.arange(n) // 3, flags=np.zeros(n), quat_wxyz=q)
-    cols = _columns_for(batch, None)
-    t0 = time.perf_counter()
-    with open(path, "w", encoding="ascii") as f:
-        f.write(",".join(cols) + "\n")
-        step = 100_000
-        for i in range(0, n, step):
-            f.write(format_rows(batch.select(slice(i, i + step)), cols))  # type: ignore[arg-type]
-    return time.perf_counter() - t0
-
-
-def bench_load(
-    rows: int = 2_600_000, directory: str | Path | None = None, quaternions: bool = False, repeat: int = 1
-) -> dict[str, float]:
-    """Write a samples CSV of `rows` rows as the recorder does, time `load_samples` on it.
-
-    Returns {"rows", "bytes", "write_s", "load_s" (best of `repeat` loads), "first_load_s" (the
-    first load in this process includes pyarrow's start-up), "rows_per_s"}; the file is deleted.
-    """
-    import tempfile
-
-    n = int(rows)
-    times: list[float] = []
-    with tempfile.TemporaryDirectory(dir=directory) as tmp:
-        out = Path(tmp) / "bench.csv"
-        write_s = write_bench_csv(out, n, quaternions)
-        size = out.stat().st_size
-        for _ in range(max(1, int(repeat))):
-            t0 = time.perf_counter()
-            loaded = load_samples(out)
-            times.append(time.perf_counter() - t0)
-            if loaded.rows != n:
-                raise RecordingError(f"bench: loaded {loaded.rows} rows, expected {n}")
-            del loaded
-    load_s = min(times)
-    return {
-        "rows": float(n),
-        "bytes": float(size),
-        "write_s": write_s,
-        "load_s": load_s,
-        "first_load_s": times[0],
-        "rows_per_s": n / load_s,
-    }

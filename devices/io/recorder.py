@@ -1,0 +1,242 @@
+"""The session recorder: an acquisition listener that writes a whole session directory losslessly.
+
+samples.csv through `devices.io.csv`, raw.bin as read from the port, session.toml and events.jsonl
+through `devices.io.session`; see `SessionRecorder`.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import logging
+import os
+import threading
+import time
+import tomllib
+from collections.abc import Mapping
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+from devices.errors import RecordingError
+from devices.io.csv import EULER_COLUMNS, QUAT_COLUMNS, columns_for, format_rows
+from devices.io.session import (
+    EVENTS_NAME,
+    FORMAT_VERSION,
+    RAW_NAME,
+    SAMPLES_NAME,
+    event_line,
+    new_session_dir,
+    write_session_toml,
+)
+from devices.samples import DeviceEvent, SampleBatch
+
+log = logging.getLogger(__name__)
+
+
+def _graspmap_version() -> str:
+    try:
+        from importlib.metadata import version
+
+        return version("graspmap")
+    except Exception:  # not installed (a source checkout run in place)
+        return "unknown"
+
+
+class SessionRecorder:
+    """Writes a session directory as acquisition goes; an acquisition listener and a context manager.
+
+    Files: `samples.csv` (every sample, exact values), `raw.bin` (every byte read from the port),
+    `session.toml` (the experiment config, plus a `[session]` table: start/end time, identity,
+    graspmap version, decoder settings for raw.bin, counts), `events.jsonl` (device events, each
+    with the raw.bin offset and samples.csv row count when it was seen).
+    Each batch and each raw chunk is written to the OS at once (so SIGKILL loses at most the write in
+    flight); files are fsync-ed at most once per `fsync_interval_s` while data flows, and at close.
+    Thread-safe: the acquisition thread calls `on_*`, any thread may call `close`.
+    """
+
+    def __init__(
+        self,
+        directory: str | Path | None = None,
+        *,
+        config_toml: str,
+        identity: str = "",
+        decoder_info: Mapping[str, Any] | None = None,
+        fsync_interval_s: float = 1.0,
+    ) -> None:
+        self.directory = new_session_dir() if directory is None else Path(directory)
+        try:
+            self.directory.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise RecordingError(f"cannot create session directory {self.directory}: {err}") from err
+        samples = self.directory / SAMPLES_NAME
+        if samples.exists() and samples.stat().st_size > 0:
+            raise RecordingError(f"{samples} already holds a recording, expected a new session directory")
+        try:
+            parsed = tomllib.loads(config_toml)
+        except tomllib.TOMLDecodeError as err:
+            raise RecordingError(f"config_toml is not valid TOML ({err}), expected a [config] table") from err
+        if "session" in parsed:
+            raise RecordingError("config_toml already has a [session] table, expected only the config")
+        self.config_toml = config_toml
+        self.identity = identity
+        self.decoder_info: dict[str, Any] = dict(decoder_info or {})
+        self.fsync_interval_s = float(fsync_interval_s)
+        self.start_time = _dt.datetime.now().astimezone()
+        self.rows = 0
+        self.batches = 0
+        self.raw_bytes = 0
+        self.events = 0
+        self.event_counts: dict[str, int] = {}
+        self.closed = False
+        self._lock = threading.Lock()
+        self._columns: list[str] | None = None
+        self._mismatch_logged = False
+        try:
+            self._samples = open(samples, "w", encoding="ascii", newline="\n")  # noqa: SIM115
+            self._raw = open(self.directory / RAW_NAME, "wb")  # noqa: SIM115
+            self._events = open(self.directory / EVENTS_NAME, "w", encoding="utf-8")  # noqa: SIM115
+        except OSError as err:
+            raise RecordingError(f"cannot create files in {self.directory}: {err}") from err
+        self._last_fsync = time.monotonic()
+        self._write_session(final=False)
+        if self.decoder_info.get("items"):
+            self._start_samples(None)
+
+    # --- listener interface
+    def on_batch(self, batch: SampleBatch) -> None:
+        """Append `batch` to samples.csv and hand it to the OS."""
+        if not len(batch):
+            return
+        with self._lock:
+            self._check_open()
+            if self._columns is None:
+                self._start_samples(batch)
+            cols = self._columns
+            assert cols is not None
+            if not self._mismatch_logged and (
+                (QUAT_COLUMNS[0] in cols) != (batch.quat_wxyz is not None)
+                or (EULER_COLUMNS[0] in cols) != (batch.euler_deg is not None)
+            ):
+                self._mismatch_logged = True
+                log.warning(
+                    "orientation columns of a batch differ from the samples.csv header %s; "
+                    "missing values are written as nan, extra ones are not recorded",
+                    cols,
+                )
+            self._write(self._samples, format_rows(batch, cols))
+            self.rows += len(batch)
+            self.batches += 1
+            self._maybe_fsync()
+
+    def on_raw(self, data: bytes) -> None:
+        """Append bytes read from the port to raw.bin, unchanged."""
+        if not data:
+            return
+        with self._lock:
+            self._check_open()
+            self._write(self._raw, data)
+            self.raw_bytes += len(data)
+            self._maybe_fsync()
+
+    def on_event(self, event: DeviceEvent) -> None:
+        """Append a device event to events.jsonl.
+
+        An `identity` event fills in the identity when none was given; a `configured` event whose
+        data holds `items` (and `format`) fills in the decoder settings when none were given; both
+        rewrite session.toml at once.
+        """
+        with self._lock:
+            if self.closed:
+                return  # events may trail the end of a session (e.g. "end"): not an error
+            # raw_offset: where in raw.bin the event happened (redecode_raw cuts raw.bin there)
+            line = event_line(event, raw_offset=self.raw_bytes, rows=self.rows)
+            self._write(self._events, line)
+            self.events += 1
+            self.event_counts[event.kind] = self.event_counts.get(event.kind, 0) + 1
+            changed = False
+            if event.kind == "identity" and not self.identity and event.message:
+                self.identity, changed = str(event.message), True
+            if event.kind == "configured" and "items" in event.data and not self.decoder_info:
+                self.decoder_info = {
+                    k: v
+                    for k, v in event.data.items()
+                    if isinstance(v, str | int | float | bool | list | tuple)
+                }
+                changed = True
+            if changed:
+                self._write_session(final=False)
+
+    def tick(self) -> None:
+        """Fsync if one is due (the acquisition thread calls this on every loop turn)."""
+        with self._lock:
+            if not self.closed:
+                self._maybe_fsync()
+
+    def close(self) -> None:
+        """Flush, fsync and close every file; rewrite session.toml with the end time and counts."""
+        with self._lock:
+            if self.closed:
+                return
+            if self._columns is None:
+                self._start_samples(None)  # a session without samples still has a loadable header
+            self.closed = True
+            for f in (self._samples, self._raw, self._events):
+                try:
+                    f.flush()
+                    os.fsync(f.fileno())
+                finally:
+                    f.close()
+            self._write_session(final=True)
+
+    def __enter__(self) -> SessionRecorder:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
+
+    # --- internals
+    def _check_open(self) -> None:
+        if self.closed:
+            raise RecordingError(f"session recorder for {self.directory} is closed")
+
+    def _start_samples(self, batch: SampleBatch | None) -> None:
+        self._columns = columns_for(batch, self.decoder_info)
+        self._write(self._samples, ",".join(self._columns) + "\n")
+
+    def _write(self, f: Any, data: str | bytes) -> None:
+        try:
+            f.write(data)
+            f.flush()
+        except OSError as err:
+            raise RecordingError(f"cannot write to {f.name}: {err}") from err
+
+    def _maybe_fsync(self) -> None:
+        now = time.monotonic()
+        if now - self._last_fsync < self.fsync_interval_s:
+            return
+        self._last_fsync = now
+        try:
+            for f in (self._samples, self._raw, self._events):
+                os.fsync(f.fileno())
+        except OSError as err:
+            raise RecordingError(f"cannot sync files in {self.directory}: {err}") from err
+
+    def _write_session(self, *, final: bool) -> None:
+        session: dict[str, Any] = {
+            "format_version": FORMAT_VERSION,
+            "start_time": self.start_time.isoformat(timespec="milliseconds"),
+            "identity": self.identity,
+            "graspmap_version": _graspmap_version(),
+            "samples_file": SAMPLES_NAME,
+            "raw_file": RAW_NAME,
+        }
+        if final:
+            session["end_time"] = _dt.datetime.now().astimezone().isoformat(timespec="milliseconds")
+            session["rows"] = self.rows
+            session["batches"] = self.batches
+            session["raw_bytes"] = self.raw_bytes
+            session["events"] = dict(sorted(self.event_counts.items()))
+        session["decoder"] = self.decoder_info
+        write_session_toml(self.directory, self.config_toml, session)
