@@ -60,11 +60,33 @@ class ExperimentConfig:
     # for files that give that one. At most one may be set; neither = the cloud is in tracker cm.
     camera_from_tracker: tuple[float, ...] | None = None
     tracker_from_camera: tuple[float, ...] | None = None
+    # --- from the coil to the skin
+    # The contact point of each station in that sensor's own frame, cm (`[tip_offset_cm]`, e.g.
+    # `2 = [0.0, 0.0, -1.0]`): samples are mapped at p + R @ offset, so stations with one need
+    # orientation. The recording keeps the coil; re-map with another config to change them.
+    tip_offset_cm: Mapping[int, tuple[float, float, float]] = field(default_factory=dict)
+    # The virtual Liberty's glove: its coils ride this far from the pads (0 = on the surface).
+    glove_offset_cm: float = 0.0
 
     @property
     def cells_per_axis(self) -> int:
         """Cells along each axis of the workspace cube."""
         return round(self.side_cm / self.cell_cm)
+
+    def tip_offset(self, station: int) -> tuple[float, float, float] | None:
+        """The configured tip offset of a station (sensor frame cm), or None when it has none."""
+        off = self.tip_offset_cm.get(int(station))
+        return None if off is None or not any(off) else off
+
+    @property
+    def needs_orientation(self) -> bool:
+        """True when the driver must ask for the quaternion: configured, for the object frame
+        (reference station), or for a finger's tip offset."""
+        return (
+            self.orientation
+            or self.reference_station is not None
+            or any(self.tip_offset(st) is not None for st in self.fingers)
+        )
 
     def finger_name(self, station: int) -> str:
         """The configured name of a station, or `station<N>` when unnamed."""
@@ -91,6 +113,8 @@ class ExperimentConfig:
                 continue
             if f.name == "fingers":
                 v = {str(k): str(n) for k, n in sorted(v.items())}
+            elif f.name == "tip_offset_cm":
+                v = {str(k): [float(x) for x in o] for k, o in sorted(v.items())}
             elif isinstance(v, tuple):
                 v = list(v)
             out[f.name] = v
@@ -131,6 +155,7 @@ def _coerce(name: str, value: Any) -> Any:
         "interval_s",
         "rate_hz",
         "cloud_sigma_cm",
+        "glove_offset_cm",
     ):
         return _num(name, value)
     if name in ("origin_cm", "hemisphere"):
@@ -170,7 +195,75 @@ def _coerce(name: str, value: Any) -> Any:
                 raise ConfigError(f"config fingers.{k} is {v!r}, expected a name of letters, digits and _")
             out[st] = v
         return out
+    if name == "tip_offset_cm":
+        return _tip_offsets(value)
     raise ConfigError(f"unknown config key {name!r}; known keys: {', '.join(sorted(_FIELDS))}")
+
+
+#: A tip further than this from its coil is a typing error (a stylus tip is about 6.4 cm away).
+MAX_TIP_OFFSET_CM = 30.0
+
+
+def _tip_offsets(value: Any) -> dict[int, tuple[float, float, float]]:
+    """`[tip_offset_cm]` as {station: (x, y, z)}; keys are station numbers, values 3 numbers (cm)."""
+    if not isinstance(value, Mapping):
+        raise ConfigError(f"config tip_offset_cm is {value!r}, expected a table station = [x, y, z]")
+    out: dict[int, tuple[float, float, float]] = {}
+    for k, v in value.items():
+        try:
+            st = int(k)
+        except (TypeError, ValueError):
+            raise ConfigError(f"config tip_offset_cm key {k!r} is not a station number 1-16") from None
+        if not 1 <= st <= 16:
+            raise ConfigError(f"config tip_offset_cm station {st}, expected 1-16")
+        off = _vec(f"tip_offset_cm.{k}", v, 3)
+        if math.hypot(*off) > MAX_TIP_OFFSET_CM:
+            raise ConfigError(
+                f"config tip_offset_cm.{k} is {list(off)}, {math.hypot(*off):.1f} cm from the coil, "
+                f"expected at most {MAX_TIP_OFFSET_CM:g} cm"
+            )
+        out[st] = off  # type: ignore[assignment]
+    return out
+
+
+def parse_tip_offset(text: str) -> tuple[int, tuple[float, float, float]]:
+    """`--tip-offset 2:0,0,-1.0` -> (2, (0.0, 0.0, -1.0)); raises ConfigError naming the value."""
+    station, sep, vec = str(text).partition(":")
+    if not sep:
+        raise ConfigError(f"--tip-offset {text!r}, expected STATION:X,Y,Z in cm (e.g. 2:0,0,-1.0)")
+    try:
+        return next(iter(_tip_offsets({station.strip(): vec}).items()))
+    except ConfigError as err:
+        raise ConfigError(f"--tip-offset {text!r}: {err}; expected STATION:X,Y,Z in cm") from None
+
+
+def add_tip_offset_arg(group: Any) -> None:
+    """`--tip-offset ST:X,Y,Z` (repeatable): a station's contact point in its sensor frame, cm."""
+    import argparse
+
+    def parse(text: str) -> tuple[int, tuple[float, float, float]]:
+        try:
+            return parse_tip_offset(text)
+        except ConfigError as err:
+            raise argparse.ArgumentTypeError(str(err)) from None
+
+    group.add_argument(
+        "--tip-offset",
+        metavar="ST:X,Y,Z",
+        type=parse,
+        action="append",
+        help="contact point of station ST in its sensor frame, cm (e.g. 2:0,0,-1.0; repeatable; "
+        "overrides the config's [tip_offset_cm] for that station)",
+    )
+
+
+def with_tip_offsets(
+    cfg: ExperimentConfig, flags: list[tuple[int, tuple[float, float, float]]] | None
+) -> ExperimentConfig:
+    """`cfg` with `--tip-offset` values merged over its `[tip_offset_cm]` (flags win per station)."""
+    if not flags:
+        return cfg
+    return cfg.replace(tip_offset_cm={**cfg.tip_offset_cm, **dict(flags)})
 
 
 def validate(cfg: ExperimentConfig) -> ExperimentConfig:
@@ -224,6 +317,10 @@ def validate(cfg: ExperimentConfig) -> ExperimentConfig:
     )
     need(cfg.cloud_sigma_cm > 0, f"config cloud_sigma_cm is {cfg.cloud_sigma_cm}, expected > 0")
     need(
+        0.0 <= cfg.glove_offset_cm <= 5.0,
+        f"config glove_offset_cm is {cfg.glove_offset_cm}, expected 0-5 cm",
+    )
+    need(
         cfg.camera_from_tracker is None or cfg.tracker_from_camera is None,
         "config sets both camera_from_tracker and tracker_from_camera, expected at most one",
     )
@@ -237,7 +334,7 @@ def config_from_mapping(
     flat: dict[str, Any] = {}
     for key, value in values.items():
         # sections are only for readability: [map], [session], [device] ... flatten them
-        if isinstance(value, Mapping) and key != "fingers" and key not in _FIELDS:
+        if isinstance(value, Mapping) and key not in _FIELDS:
             for k2, v2 in value.items():
                 flat[k2] = v2
         else:

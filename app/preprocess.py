@@ -1,5 +1,9 @@
 """Which samples enter the map, and where: station selection, error-flag policy, contact gating,
-object-frame correction. Sits between any source and the mapping loop.
+tip offsets, object-frame correction. Sits between any source and the mapping loop.
+
+Tip offsets: a station with a configured offset t (its sensor frame, cm) is mapped at its contact
+point p + R t, R = tracker_from_sensor from the sample's quaternion (q and -q alike) or Euler angles;
+the recording keeps the coil position p, so another calibration can re-map it.
 
 Object frame (issue 5): with a reference station rigidly fixed to the object, each fingertip sample p
 measured at time t is mapped to `world_from_ref0 · inverse(world_from_ref_t) · p`, the point of the
@@ -9,6 +13,7 @@ one would. `world_from_ref_t` is the reference sample of the same frame count, e
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from dataclasses import dataclass, field
 
@@ -16,7 +21,14 @@ import numpy as np
 
 from app.config import ConfigError, ExperimentConfig
 from devices.samples import SampleBatch
-from mapping.transforms import Pose, object_from_world, world_from_object
+from mapping.pivot import contact_points
+from mapping.transforms import (
+    Pose,
+    object_from_world,
+    rotation_from_euler_deg,
+    rotation_from_quat_wxyz,
+    world_from_object,
+)
 
 log = logging.getLogger(__name__)
 
@@ -37,7 +49,9 @@ _HORIZON_S = START_POSE_WINDOW_S + 2.0 * REFERENCE_MAX_GAP_S  # how long referen
 class Prepared:
     """One batch split into what is mapped and what is not.
 
-    fingers: the finger stations' samples, as acquired (tracker frame).
+    fingers: the finger stations' samples, as acquired (tracker frame; the coils).
+    contact_xyz_cm: (F, 3) tracker-frame cm contact point of each of `fingers` (p + R @ offset for
+        stations with a tip offset, the coil otherwise; NaN where a sample has no orientation).
     map_xyz_cm: (N, 3) tracker-frame cm positions to insert in the map (after object-frame correction:
         with a reference station, the tracker coordinates the touched point had at session start).
     map_station: (N,) station of each mapped sample.
@@ -45,8 +59,9 @@ class Prepared:
     reference: the reference station's samples (empty without one).
     dropped: counts of finger samples left out, by reason: "flagged" (runtime error byte),
         "no_contact" (contact signal off), "no_contact_signal" (the record carries no stylus/sync
-        item), "no_reference" (no reference pose yet), "stale_reference" (nearest reference sample
-        more than REFERENCE_MAX_GAP_S away).
+        item), "no_orientation" (a station with a tip offset sent no usable orientation),
+        "no_reference" (no reference pose yet), "stale_reference" (nearest reference sample more
+        than REFERENCE_MAX_GAP_S away).
     object_pose: world_from_object of each usable reference sample of this batch (a stack of R
         poses mapping object-frame cm to tracker cm at that time; identity at session start), or None
         without a reference station or sample, or while the start pose is being measured. For the
@@ -63,6 +78,7 @@ class Prepared:
     dropped: dict[str, int] = field(default_factory=dict)
     object_pose: Pose | None = None
     object_pose_t_s: np.ndarray = field(default_factory=lambda: np.empty(0))
+    contact_xyz_cm: np.ndarray = field(default_factory=lambda: np.empty((0, 3)))
 
 
 def _count(dropped: dict[str, int], reason: str, mask: np.ndarray) -> None:
@@ -83,6 +99,17 @@ class SamplePreprocessor:
     def __init__(self, cfg: ExperimentConfig) -> None:
         self.cfg = cfg
         self._finger_stations = np.array(sorted(cfg.fingers), dtype=np.int64)
+        #: sensor-frame tip offsets (3,) cm of the finger stations that have one
+        self._offsets: dict[int, np.ndarray] = {
+            st: np.asarray(off, dtype=np.float64)
+            for st in sorted(cfg.fingers)
+            if (off := cfg.tip_offset(st)) is not None
+        }
+        if self._offsets:
+            log.info(
+                "tip offsets (sensor frame cm): %s",
+                ", ".join(f"station {st} {off.tolist()}" for st, off in self._offsets.items()),
+            )
         #: tracker_from_ref at session start (the object frame), None until measured
         self.world_from_ref0: Pose | None = None
         # recent usable reference samples: time, frame count, rotation, position
@@ -126,11 +153,16 @@ class SamplePreprocessor:
                 "they are not mapped",
             )
             keep &= signal > 0
-        mapped = fingers.select(keep)
+        # 4. tip offsets: the point that touches, not the coil
+        contact = self._contact_points(fingers)
+        oriented = np.isfinite(contact).all(axis=1)
+        _count(dropped, "no_orientation", keep & ~oriented)
+        keep &= oriented
+        mapped = dataclasses.replace(fingers, xyz_cm=contact).select(keep)
         xyz = mapped.xyz_cm
         object_pose: Pose | None = None
         pose_t = np.empty(0)
-        # 4. object frame: undo the object's motion since session start
+        # 5. object frame: undo the object's motion since session start
         if cfg.reference_station is not None:
             if len(batch):
                 self._advance_clock(batch.t_s)
@@ -148,7 +180,36 @@ class SamplePreprocessor:
             dropped=dropped,
             object_pose=object_pose,
             object_pose_t_s=pose_t,
+            contact_xyz_cm=contact,
         )
+
+    def _contact_points(self, fingers: SampleBatch) -> np.ndarray:
+        """(F, 3) contact points of `fingers`: p + R @ offset where a station has an offset."""
+        out = fingers.xyz_cm
+        if not self._offsets or not len(fingers):
+            return out
+        out = out.copy()
+        for st, off in self._offsets.items():
+            rows = np.flatnonzero(fingers.station == st)
+            if not len(rows):
+                continue
+            if fingers.quat_wxyz is not None:
+                q = fingers.quat_wxyz[rows]
+                good = np.isfinite(q).all(axis=1)
+                r = rotation_from_quat_wxyz(q[good]) if good.any() else np.empty((0, 3, 3))
+            elif fingers.euler_deg is not None:
+                e = fingers.euler_deg[rows]
+                good = np.isfinite(e).all(axis=1)
+                r = rotation_from_euler_deg(e[good]) if good.any() else np.empty((0, 3, 3))
+            else:
+                raise ConfigError(
+                    f"config tip_offset_cm gives station {st} an offset but its samples carry no "
+                    "orientation (quaternion item 7 or Euler item 4); record with orientation, or "
+                    "remove the offset"
+                )
+            out[rows[~good]] = np.nan
+            out[rows[good]] = contact_points(out[rows[good]], r.reshape(-1, 3, 3), off)
+        return out
 
     def flush(self) -> Prepared:
         """At session end: the finger samples still waiting for a reference sample, mapped with the

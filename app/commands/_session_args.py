@@ -16,7 +16,14 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from app.config import ConfigError, ExperimentConfig, config_to_toml, load_config
+from app.config import (
+    ConfigError,
+    ExperimentConfig,
+    add_tip_offset_arg,
+    config_to_toml,
+    load_config,
+    with_tip_offsets,
+)
 from app.errors import KNOWN_ERRORS
 from app.pipeline import Progress, Session, SessionResult
 from app.sinks import add_sink_args, open_output
@@ -77,6 +84,7 @@ def add_session_args(parser: argparse.ArgumentParser, *, seconds_default: float 
         action="store_true",
         help="keep and stream a local map per finger (world/map/sources/<name>) even without --fuse-cloud",
     )
+    add_tip_offset_arg(g)
     g.add_argument("--no-progress", action="store_true", help="no progress line on stderr")
     add_sink_args(parser)
 
@@ -91,7 +99,7 @@ def session_config(args: argparse.Namespace, **overrides: Any) -> ExperimentConf
         "threshold": getattr(args, "threshold", None),
     }
     flags.update(overrides)
-    return load_config(args.config, flags)
+    return with_tip_offsets(load_config(args.config, flags), getattr(args, "tip_offset", None))
 
 
 def session_directory(args: argparse.Namespace, *, record: bool) -> Path | None:

@@ -6,10 +6,13 @@ The virtual unit listens on 127.0.0.1 (a free port) in this process; the session
 from __future__ import annotations
 
 import argparse
+import logging
 from typing import Any
 
 from app.commands._session_args import add_session_args, run_session, session_config
 from app.config import ConfigError, ExperimentConfig
+
+log = logging.getLogger(__name__)
 
 #: The driver's fastest polling rate (wall-clock polls per second).
 MAX_POLL_HZ = 240.0
@@ -54,6 +57,14 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         'flag on contact (config contact = "stylus")',
     )
     p.add_argument(
+        "--glove",
+        type=float,
+        metavar="CM",
+        help="the virtual glove carries each coil CM from the touching pad (config glove_offset_cm, "
+        "default 0 = coils on the surface, as the seed); map the pads with [tip_offset_cm] or "
+        "--tip-offset ST:0,0,-CM (or calibrate them with `graspmap calibrate pivot`)",
+    )
+    p.add_argument(
         "--continuous",
         type=int,
         choices=(120, 240),
@@ -89,6 +100,7 @@ def run(args: argparse.Namespace) -> int:
         moving=args.moving,
         reference_station=cfg.reference_station,
         contact=cfg.contact is not None,
+        glove_offset_cm=cfg.glove_offset_cm,
     )
     with server:
         # the device clock runs `speed` times faster, so poll that much faster (wall clock) to
@@ -109,7 +121,7 @@ def run(args: argparse.Namespace) -> int:
                 baud=cfg.baud,
                 rate_hz=poll_hz,
                 continuous_hz=cfg.continuous_hz,
-                orientation=cfg.orientation,
+                orientation=cfg.needs_orientation,
                 contact=cfg.contact,
                 hemisphere=cfg.hemisphere,
                 raw_sink=raw,
@@ -131,7 +143,7 @@ def demo_config(args: argparse.Namespace) -> ExperimentConfig:
     --moving: a reference station (the config's, else DEMO_REFERENCE_STATION) with orientation
     (quaternions); --contact: `contact = "stylus"` unless the config already gates on sync.
     """
-    cfg = session_config(args, continuous_hz=args.continuous)
+    cfg = session_config(args, continuous_hz=args.continuous, glove_offset_cm=getattr(args, "glove", None))
     if args.moving:
         ref = cfg.reference_station if cfg.reference_station is not None else DEMO_REFERENCE_STATION
         cfg = cfg.replace(reference_station=ref, orientation=True)
@@ -139,4 +151,13 @@ def demo_config(args: argparse.Namespace) -> ExperimentConfig:
         cfg = cfg.replace(orientation=True)  # the reference pose needs it
     if args.contact and cfg.contact is None:
         cfg = cfg.replace(contact="stylus")
+    bare = [st for st in sorted(cfg.fingers) if cfg.tip_offset(st) is None]
+    if cfg.glove_offset_cm > 0 and bare:
+        log.warning(
+            "the glove carries the coils %g cm from the pads but stations %s have no tip offset: their "
+            "map lies outside the surface (give --tip-offset ST:0,0,-%g)",
+            cfg.glove_offset_cm,
+            ",".join(map(str, bare)),
+            cfg.glove_offset_cm,
+        )
     return cfg

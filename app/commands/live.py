@@ -54,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
             baud=cfg.baud,
             rate_hz=cfg.rate_hz,
             continuous_hz=cfg.continuous_hz,
-            orientation=cfg.orientation,
+            orientation=cfg.needs_orientation,
             contact=cfg.contact,
             hemisphere=cfg.hemisphere,
             raw_sink=raw,

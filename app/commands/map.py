@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from app.config import ExperimentConfig, load_config
+from app.config import ExperimentConfig, add_tip_offset_arg, load_config, with_tip_offsets
 from app.progress import StderrProgress
 from mapping.errors import MappingError
 from mapping.grid import GridSpec, ProbabilisticMap, UpdateStats
@@ -50,6 +50,7 @@ def add_parser(subparsers: Any) -> None:
         metavar="S",
         help="update interval in recording seconds, for the centroid history (default 1)",
     )
+    add_tip_offset_arg(p)
     p.add_argument("--export", metavar="OUT.npz", type=Path, help="write the map as .npz")
     p.add_argument(
         "--ply",
@@ -142,14 +143,17 @@ def run(args: argparse.Namespace) -> int:
         # a session directory carries the config it was recorded with (origin, fingers, ...)
         saved = args.recording / "session.toml"
         config_path = saved if saved.is_file() else None
-    cfg = load_config(
-        config_path,
-        {
-            "origin_cm": args.origin,
-            "sensor_model": args.sensor_model,
-            "threshold": args.threshold,
-            "interval_s": args.interval,
-        },
+    cfg = with_tip_offsets(
+        load_config(
+            config_path,
+            {
+                "origin_cm": args.origin,
+                "sensor_model": args.sensor_model,
+                "threshold": args.threshold,
+                "interval_s": args.interval,
+            },
+        ),
+        args.tip_offset,
     )
     progress = StderrProgress(sys.stderr, "graspmap map", enabled=not args.no_progress)
     loaded = load_samples(args.recording, progress=lambda f: progress("reading", f))

@@ -50,6 +50,14 @@ def parse_url(url: str) -> tuple[dict[str, Any], str | None]:
                 kw["noise_cm"] = float(value)
             elif name in ("moving", "contact", "banner"):
                 kw[name] = _flag(name, value)
+            elif name == "glove":
+                kw["glove_offset_cm"] = float(value)
+            elif name == "pivot":
+                kw["pivot_station"] = int(value)
+            elif name == "pivot_deg":
+                kw["pivot_rocking_deg"] = float(value)
+            elif name == "stylus":
+                kw["stylus_station"] = int(value)
             elif name == "reference":
                 reference = int(value)
             elif name == "stations":
@@ -63,7 +71,8 @@ def parse_url(url: str) -> tuple[dict[str, Any], str | None]:
         except (ValueError, DeviceError) as err:
             raise ValueError(
                 f"virtual URL {url!r}: option {name}={value!r}: {err}; expected options speed, seed, "
-                "noise, moving, contact, banner, reference, stations, faults, unit"
+                "noise, moving, contact, banner, reference, stations, glove, pivot, pivot_deg, stylus, "
+                "faults, unit"
             ) from None
     if reference is None and kw.get("moving"):
         reference = 4

@@ -18,6 +18,7 @@ from typing import ClassVar
 import numpy as np
 
 from devices.errors import ConfigurationError
+from devices.virtual.glove import Glove, PivotMotion
 from devices.virtual.hand import (
     Exploration,
     ObjectMotion,
@@ -154,6 +155,10 @@ class VirtualLiberty:
         moving: bool = False,
         reference_station: int | None = None,
         contact: bool = False,
+        glove_offset_cm: float = 0.0,
+        pivot_station: int | None = None,
+        pivot_rocking_deg: float = 40.0,
+        stylus_station: int | None = None,
         faults: Faults | None = None,
         banner: bool = True,
         clock: Callable[[], float] = time.monotonic,
@@ -193,6 +198,25 @@ class VirtualLiberty:
             [-(self.object.max_diameter_cm / 2.0 + 1.5), 0.0, -0.5]
         )
         self.reference_mount = euler_deg_to_matrix([30.0, -10.0, 5.0])
+        # the glove: coils off the pads (0 = on the surface, as the seed's experiment), a station that
+        # pivots in a dimple instead of exploring, a stylus whose factory tip offset the unit loads
+        self.glove = Glove(self.exploration, float(glove_offset_cm), stylus_station)
+        self.pivot: PivotMotion | None = None
+        self.pivot_station: int | None = None
+        if pivot_station is not None:
+            if int(pivot_station) not in fingers:
+                raise ConfigurationError(
+                    f"pivot_station {pivot_station!r}, expected one of the finger stations {fingers}"
+                )
+            self.pivot_station = int(pivot_station)
+            self.pivot = PivotMotion.for_station(
+                self.object,
+                self.glove.tip_offset_cm(self.pivot_station),
+                pivot_rocking_deg,
+                pad_down=self.pivot_station != stylus_station,
+            )
+        self._flips_quat: set[int] = set(fingers) if self.glove.offset_cm > 0 else set()
+        self._flips_quat |= {st for st in (self.pivot_station, stylus_station) if st is not None}
         self.stats = DeviceStats()
         self._clock = clock
         self._wall0 = clock()
@@ -222,6 +246,11 @@ class VirtualLiberty:
         self.continuous = False
         self.echo = False
         self.active: set[int] = set(self.detected)
+        # tip offsets (N) are not kept over a restart; a stylus' PROM loads its own at power-up
+        self.tip_offsets_cm: dict[int, np.ndarray] = {st: np.zeros(3) for st in range(1, 17)}
+        if self.glove.stylus_station is not None:
+            st = self.glove.stylus_station
+            self.tip_offsets_cm[st] = self.glove.tip_offset_cm(st)
         self._q0 = now
         self._frame_base = 0
         self._frame_t0 = now
@@ -244,14 +273,20 @@ class VirtualLiberty:
         return np.broadcast_to(np.eye(3), (*t.shape, 3, 3)).copy(), np.zeros((*t.shape, 3))
 
     def truth_at(self, t_s: np.ndarray) -> dict[int, tuple[np.ndarray, np.ndarray]]:
-        """Noise-free world positions (F, 3) cm and orientations (F, 3, 3) of every detected station
-        at session times `t_s` (F,)."""
+        """Noise-free world coil positions (F, 3) cm and orientations (F, 3, 3) of every detected
+        station at session times `t_s` (F,). Without a glove, stylus or pivot the coils are the pads."""
         t = np.atleast_1d(np.asarray(t_s, dtype=np.float64))
         r_pose, t_pose = self.pose_at(t)
         ex = self.exploration
-        pos = np.einsum("fij,fsj->fsi", r_pose, ex.positions_object_cm(t)) + t_pose[:, None]
-        rot = np.einsum("fij,fsjk->fsik", r_pose, ex.orientations_object(t))
+        if self.glove.offset_cm > 0 or self.glove.stylus_station is not None:
+            coil_obj, rot_obj = self.glove.poses_object(t)
+        else:
+            coil_obj, rot_obj = ex.positions_object_cm(t), ex.orientations_object(t)
+        pos = np.einsum("fij,fsj->fsi", r_pose, coil_obj) + t_pose[:, None]
+        rot = np.einsum("fij,fsjk->fsik", r_pose, rot_obj)
         out = {st: (pos[:, i], rot[:, i]) for i, st in enumerate(ex.stations)}
+        if self.pivot is not None and self.pivot_station is not None:
+            out[self.pivot_station] = self.pivot.poses(t)
         if self.reference_station is not None:
             out[self.reference_station] = (
                 np.einsum("fij,j->fi", r_pose, self.reference_object_cm) + t_pose,
@@ -379,10 +414,16 @@ class VirtualLiberty:
             pos = pos + self._rng.normal(0.0, self.noise_cm, size=pos.shape)
             if self.orientation_noise_deg > 0:
                 rot = _small_rotations(self._rng, f_n, self.orientation_noise_deg) @ rot
+            if self.tip_offsets_cm[st].any():
+                pos = pos + rot @ self.tip_offsets_cm[st]  # the unit reports the point at the offset
+            quat = matrix_to_quat_wxyz(rot)
+            if st in self._flips_quat:
+                # real units send q and -q alike: a gloved station's stream alternates
+                quat = quat * np.where(frames % 2 == 1, -1.0, 1.0)[:, None]
             data[st] = (
                 (pos * scale).tolist(),
                 matrix_to_euler_deg(rot).tolist(),
-                matrix_to_quat_wxyz(rot).tolist(),
+                quat.tolist(),
                 np.swapaxes(rot, -1, -2).reshape(f_n, 9).tolist(),
             )
         ts_all = (np.floor(t_sess * 1000.0 + 1e-6).astype(np.int64) & 0xFFFFFFFF).tolist()
@@ -589,6 +630,39 @@ class VirtualLiberty:
             self.hemisphere[st] = h  # type: ignore[assignment]
         return 0
 
+    def _h_n(self, args: list[str], now: float) -> int:
+        """Tip offsets: `N<st>` reads one back (current units), `N<st>,x,y,z` sets it (sensor frame)."""
+        if not args:
+            return 4
+        sts = self._stations(args[0])
+        if sts is None:
+            return 2
+        scale = 1.0 if self.metric else 1.0 / CM_PER_INCH
+        if len(args) == 1:
+            self._answer_stations(
+                "N",
+                args[0],
+                sts,
+                lambda st: (
+                    ",".join(f"{v * scale:.3f}" for v in self.tip_offsets_cm[st]),
+                    struct.pack("<3f", *(self.tip_offsets_cm[st] * scale)),
+                ),
+            )
+            return 0
+        if len(args) < 4:
+            return 4
+        if len(args) > 4:
+            return 5
+        try:
+            off = np.array([float(a) for a in args[1:4]])
+        except ValueError:
+            return 3
+        if not np.isfinite(off).all():
+            return 3
+        for st in sts:
+            self.tip_offsets_cm[st] = off / scale
+        return 0
+
     def _h_c(self, args: list[str], now: float) -> int:
         if args:
             return 5
@@ -674,6 +748,7 @@ class VirtualLiberty:
         "R": _h_r,
         "O": _h_o,
         "H": _h_h,
+        "N": _h_n,
         "C": _h_c,
         "Q": _h_q,
         "B": _h_b,
