@@ -155,7 +155,7 @@ def _mean_distance(npz: Path) -> float:
 
 
 def test_recording_is_raw_and_remaps_with_another_config(gloved_session: Path, tmp_path: Path) -> None:
-    from devices.recording import load_samples
+    from devices.io.csv import load_samples
 
     saved = load_config(gloved_session / "session.toml")
     assert saved.tip_offset_cm == {1: (0.0, 0.0, -1.0), 2: (0.0, 0.0, -1.0), 3: (0.0, 0.0, -1.0)}
