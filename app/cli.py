@@ -23,6 +23,7 @@ COMMANDS: tuple[str, ...] = (
     "view",
     "map",
     "evaluate",
+    "calibrate",
     "bench",
 )
 

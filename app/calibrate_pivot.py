@@ -1,0 +1,244 @@
+"""`graspmap calibrate pivot`: a sensor's tip offset from a pivot motion, live from a Liberty or from a
+recording, printed (or as JSON) and optionally merged into `[tip_offset_cm]` of a config file.
+
+The experimenter rests the fingertip pad (or a stylus tip) in a small dimple and rocks the finger in a
+circle while the sensor's poses are recorded; `mapping.pivot` solves for the offset and the pivot.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from app.config import ConfigError, ExperimentConfig, load_config
+from mapping.pivot import MAX_RMS_CM, MIN_ROTATION_DEG, PivotResult
+
+#: Continuous output rate for a live pivot (poses per second): many poses in a few seconds.
+PIVOT_HZ = 240
+#: A live pivot gives up when the device clock has not reached --seconds after this much more wall time.
+WALL_MARGIN_S = 30.0
+#: How often the growing rotation range is shown (wall seconds).
+SHOW_EVERY_S = 0.5
+#: Decimals of a written offset (cm): a hundredth of a millimetre, far below what a pivot resolves.
+DECIMALS = 4
+
+
+def add_parser(subparsers: Any) -> None:
+    """Register `calibrate pivot`."""
+    p = subparsers.add_parser(
+        "pivot",
+        help="find a sensor's tip offset by rocking it about a fixed point",
+        description="Rest the fingertip pad (or stylus tip) in a small dimple and rock the finger in a "
+        "circle, both sideways and forward. graspmap solves the least-squares pivot problem for the "
+        "tip offset (sensor frame) and the pivot point (tracker frame), and prints both with the RMS "
+        "residual and the rotation range covered. Live: --port URL; offline: a RECORDING (session "
+        "directory or samples CSV with quaternions).",
+    )
+    p.add_argument("recording", nargs="?", type=Path, metavar="RECORDING", help="session directory or CSV")
+    p.add_argument("--port", metavar="URL", help="the Liberty (serial port, socket://, virtual://...)")
+    p.add_argument("--station", type=int, required=True, metavar="N", help="the station that pivots (1-16)")
+    p.add_argument(
+        "--seconds", type=float, default=10.0, metavar="S", help="live: record this long (default 10)"
+    )
+    p.add_argument("--config", type=Path, metavar="F.toml", help="experiment config (baud, hemisphere)")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+    p.add_argument(
+        "--write-config",
+        type=Path,
+        metavar="F.toml",
+        help="merge the offset into [tip_offset_cm] of this TOML file (created if missing), keeping "
+        "everything else in it",
+    )
+    p.add_argument(
+        "--min-rotation-deg",
+        type=float,
+        default=MIN_ROTATION_DEG,
+        metavar="DEG",
+        help=f"refuse a smaller rotation range (default {MIN_ROTATION_DEG:g})",
+    )
+    p.add_argument(
+        "--max-rms-cm",
+        type=float,
+        default=MAX_RMS_CM,
+        metavar="CM",
+        help=f"refuse a larger residual (default {MAX_RMS_CM:g})",
+    )
+    p.add_argument("--no-progress", action="store_true", help="do not show the rotation range growing")
+    p.set_defaults(run=run)
+
+
+class RangeDisplay:
+    """`station N: 4.1 s, 980 poses, rotation range 23.5 deg` on stderr, in place on a terminal."""
+
+    def __init__(self, stream: TextIO, station: int, *, enabled: bool = True) -> None:
+        self.stream, self.station, self.enabled = stream, station, enabled
+        self.tty = bool(getattr(stream, "isatty", lambda: False)())
+        self._last = -1e9
+        self.lines = 0
+
+    def __call__(self, t_s: float, poses: int, range_deg: float, *, force: bool = False) -> None:
+        now = time.monotonic()
+        if not self.enabled or (now - self._last < (SHOW_EVERY_S if self.tty else 2.0) and not force):
+            return
+        self._last = now
+        text = f"graspmap calibrate pivot: station {self.station}: {t_s:5.1f} s, {poses} poses, "
+        text += f"rotation range {range_deg:5.1f} deg"
+        self.stream.write(("\r" + text) if self.tty else (text + "\n"))
+        self.stream.flush()
+        self.lines += 1
+
+    def done(self) -> None:
+        if self.enabled and self.tty and self.lines:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def record_live(
+    url: str, station: int, seconds: float, cfg: ExperimentConfig, show: RangeDisplay
+) -> tuple[np.ndarray, np.ndarray]:
+    """Coil positions (N, 3) cm and quaternions (N, 4) of `station` for `seconds` of device time."""
+    from devices.driver import LibertyDriver
+    from devices.errors import DeviceError
+    from mapping.pivot import rotation_range_deg
+    from mapping.transforms import rotation_from_quat_wxyz
+
+    xyz: list[np.ndarray] = []
+    quat: list[np.ndarray] = []
+    t_dev = 0.0
+    driver = LibertyDriver(
+        url,
+        stations=(station,),
+        baud=cfg.baud,
+        continuous_hz=PIVOT_HZ,
+        orientation=True,
+        hemisphere=cfg.hemisphere,
+    )
+    deadline = time.monotonic() + seconds + WALL_MARGIN_S
+    with driver:
+        while t_dev < seconds:
+            if time.monotonic() > deadline:
+                raise DeviceError(
+                    f"the Liberty on {url} reached only {t_dev:.1f} s of device time in "
+                    f"{seconds + WALL_MARGIN_S:g} s, expected {seconds:g} s"
+                )
+            batch = driver.read(0.2)
+            if batch is None or not len(batch):
+                continue
+            mine = batch.select((batch.station == station) & (batch.t_s < seconds) & (batch.flags == 0))
+            t_dev = max(t_dev, float(batch.t_s.max()))
+            if len(mine) and mine.quat_wxyz is not None:
+                good = np.isfinite(mine.quat_wxyz).all(axis=1)
+                xyz.append(mine.xyz_cm[good])
+                quat.append(mine.quat_wxyz[good])
+            n = sum(len(q) for q in quat)
+            if n and show.enabled:
+                q = np.concatenate(quat)
+                show(min(t_dev, seconds), n, rotation_range_deg(rotation_from_quat_wxyz(q)))
+    if not xyz:
+        raise DeviceError(f"the Liberty on {url} sent no pose of station {station} in {seconds:g} s")
+    q = np.concatenate(quat)
+    show(min(t_dev, seconds), len(q), rotation_range_deg(rotation_from_quat_wxyz(q)), force=True)
+    return np.concatenate(xyz), q
+
+
+def load_recorded(path: Path, station: int) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """Coil positions (N, 3), quaternions (N, 4) or None, Euler degrees (N, 3) or None of `station`."""
+    from devices.io.csv import load_samples
+
+    if not path.exists():
+        raise ConfigError(f"recording {path} does not exist, expected a session directory or a samples CSV")
+    batch = load_samples(path).batch
+    mine = batch.select(batch.station == station)
+    if not len(mine):
+        present = ", ".join(str(s) for s in sorted(set(batch.station.tolist()))) or "none"
+        raise ConfigError(f"recording {path} has no samples of station {station} (stations: {present})")
+    if mine.quat_wxyz is None and mine.euler_deg is None:
+        raise ConfigError(
+            f"recording {path} holds no orientation (qw..qz or az_deg..roll_deg), expected one: a pivot "
+            "needs the sensor's rotation"
+        )
+    mine = mine.select(mine.flags == 0)
+    return mine.xyz_cm, mine.quat_wxyz, mine.euler_deg
+
+
+def config_table(path: Path) -> str:
+    """Where offsets go in `path`: `config.tip_offset_cm` in a session.toml-style file, else top level."""
+    import tomllib
+
+    if not path.exists():
+        return "tip_offset_cm"
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"config file {path} is not valid TOML: {err}") from None
+    return "config.tip_offset_cm" if isinstance(data.get("config"), dict) else "tip_offset_cm"
+
+
+def result_lines(station: int, res: PivotResult, seconds: float | None) -> list[str]:
+    """The human-readable result."""
+    t, c = res.tip_offset_cm, res.pivot_cm
+    over = f" over {seconds:g} s" if seconds is not None else ""
+    off = ", ".join(f"{v:.3f}" for v in t)
+    return [
+        f"graspmap calibrate pivot: station {station}, {res.poses} poses{over}",
+        f"  tip offset: ({off}) cm, sensor frame (|t| = {np.linalg.norm(t):.3f} cm)",
+        f"  pivot:      ({c[0]:.2f}, {c[1]:.2f}, {c[2]:.2f}) cm, tracker frame",
+        f"  residual:   {res.rms_cm:.3f} cm RMS",
+        f"  rotation:   {res.rotation_deg:.1f} deg range "
+        f"({res.weak_axis_deg:.1f} deg RMS about the weakest axis)",
+        f"  config:     [tip_offset_cm] {station} = [{', '.join(f'{v:.{DECIMALS}f}' for v in t)}]",
+    ]
+
+
+def run(args: argparse.Namespace) -> int:
+    """Record or load the poses, solve, check, print, and write the config when asked."""
+    from app.toml_merge import merge_toml_table
+    from mapping.pivot import check_pivot, solve_pivot
+    from mapping.transforms import rotation_from_euler_deg
+
+    if (args.port is None) == (args.recording is None):
+        raise ConfigError(
+            "calibrate pivot needs either --port URL (live) or a RECORDING, expected one of them"
+        )
+    if not 1 <= args.station <= 16:
+        raise ConfigError(f"--station is {args.station}, expected 1-16")
+    if not args.seconds > 0:
+        raise ConfigError(f"--seconds is {args.seconds}, expected > 0")
+    cfg = load_config(args.config)
+    table = config_table(args.write_config) if args.write_config is not None else ""
+    show = RangeDisplay(sys.stderr, args.station, enabled=not (args.no_progress or args.json))
+    seconds: float | None = None
+    try:
+        if args.port is not None:
+            seconds = float(args.seconds)
+            xyz, quat = record_live(args.port, args.station, seconds, cfg, show)
+            euler = None
+        else:
+            xyz, quat, euler = load_recorded(args.recording, args.station)
+    finally:
+        show.done()
+    if quat is not None:
+        res = solve_pivot(xyz, quat_wxyz=quat)
+    else:
+        res = solve_pivot(xyz, rotation_from_euler_deg(euler))
+    check_pivot(res, min_rotation_deg=args.min_rotation_deg, max_rms_cm=args.max_rms_cm)
+    offset = [round(float(v), DECIMALS) for v in res.tip_offset_cm]
+    if args.write_config is not None:
+        merge_toml_table(args.write_config, table, {str(args.station): offset})
+    if args.json:
+        doc = res.to_dict(args.station)
+        if args.write_config is not None:
+            doc["wrote"] = str(args.write_config)
+        print(json.dumps(doc))
+        return 0
+    lines = result_lines(args.station, res, seconds)
+    if args.write_config is not None:
+        lines.append(f"  wrote [{table}] {args.station} into {args.write_config}")
+    print("\n".join(lines))
+    return 0

@@ -1,0 +1,104 @@
+"""Merge keys into one table of an existing TOML file and keep everything else in it, comments too.
+
+Used by the calibration commands (`--write-config`): the experimenter's config is edited line by line
+(a key's line replaced, or a line added at the end of its table, or the table appended), then read back
+with tomllib and checked to hold exactly the old values plus the new ones before it replaces the file.
+"""
+
+from __future__ import annotations
+
+import re
+import tomllib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from app.config import ConfigError
+from devices.io.toml import toml_key, toml_value
+from mapping.pointcloud import atomic_write_bytes
+
+_HEADER = re.compile(r"^\s*\[\s*([^\[\]]+?)\s*\]\s*(#.*)?$")
+_KEY = re.compile(r'^\s*(?:"([^"]*)"|\'([^\']*)\'|([A-Za-z0-9_-]+))\s*=')
+
+
+def _table_name(header: str) -> str:
+    """`config . "tip_offset_cm"` -> `config.tip_offset_cm` (quotes and blanks around dots dropped)."""
+    return ".".join(p.strip().strip('"').strip("'") for p in header.split("."))
+
+
+def _plain(value: Any) -> Any:
+    """What tomllib reads back for a value written by `toml_value` (tuples and arrays as lists)."""
+    if isinstance(value, Mapping):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    if hasattr(value, "tolist"):
+        return _plain(value.tolist())
+    return value
+
+
+def _get(doc: Mapping[str, Any], dotted: str) -> Any:
+    node: Any = doc
+    for part in dotted.split("."):
+        if not isinstance(node, Mapping) or part not in node:
+            return None
+        node = node[part]
+    return node
+
+
+def merge_toml_table(path: str | Path, table: str, values: Mapping[str, Any]) -> None:
+    """Set `values` (key -> number, string, bool or list) in `[table]` of the TOML file at `path`.
+
+    `table` may be dotted (`config.tip_offset_cm`). A missing file is created. Raises ConfigError when
+    the file is not valid TOML or holds the table in a form this line editor cannot change safely
+    (an inline table, dotted keys, a value spanning lines): the file is then left as it was.
+    """
+    p = Path(path)
+    text = p.read_text(encoding="utf-8") if p.exists() else ""
+    try:
+        before = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"config file {p} is not valid TOML: {err}") from None
+    lines = text.splitlines()
+    new = {str(k): f"{toml_key(k)} = {toml_value(v)}" for k, v in values.items()}
+    wanted = list(new.values())
+    start = next(
+        (i for i, ln in enumerate(lines) if (m := _HEADER.match(ln)) and _table_name(m.group(1)) == table),
+        None,
+    )
+    if start is None:
+        if lines and lines[-1].strip():
+            lines.append("")
+        lines += [f"[{table}]", *new.values()]
+    else:
+        end = next((i for i in range(start + 1, len(lines)) if _HEADER.match(lines[i])), len(lines))
+        last = start  # the table's last non-blank line: new keys go after it
+        for i in range(start + 1, end):
+            m = _KEY.match(lines[i])
+            if m is not None:
+                key = next(g for g in m.groups() if g is not None)
+                if key in new:
+                    lines[i] = new.pop(key)
+            if lines[i].strip():
+                last = i
+        lines[last + 1 : last + 1] = list(new.values())
+    out = "\n".join(lines) + "\n"
+    expected = dict(before)
+    merged_table = dict(_get(before, table) or {})
+    merged_table.update({str(k): _plain(v) for k, v in values.items()})
+    node = expected
+    parts = table.split(".")
+    for part in parts[:-1]:
+        node[part] = dict(node.get(part, {}))
+        node = node[part]
+    node[parts[-1]] = merged_table
+    try:
+        after = tomllib.loads(out)
+    except tomllib.TOMLDecodeError:
+        after = None
+    if after != expected:
+        raise ConfigError(
+            f"cannot merge [{table}] into {p} line by line (an inline table, dotted keys or a value "
+            f"spanning lines?); the file is unchanged: add {'; '.join(wanted)} by hand"
+        )
+    atomic_write_bytes(p, out.encode("utf-8"))

@@ -1,0 +1,110 @@
+"""`graspmap calibrate pivot`, live against the virtual Liberty's pivot motion and from a recording,
+and the TOML merge that `--write-config` uses."""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from app.cli import main
+from app.config import ConfigError, load_config
+from app.toml_merge import merge_toml_table
+from devices.virtual.glove import PivotMotion
+from devices.virtual.objects import get_object
+from mapping.transforms import quat_wxyz_from_rotation
+
+CONFIG = """# my experiment
+[map]
+cell_cm = 0.5   # the seed's
+
+[fingers]
+1 = "thumb"
+2 = "index"
+
+[tip_offset_cm]
+1 = [0.0, 0.0, -0.8]  # calibrated last week
+"""
+
+
+def test_live_pivot_json_and_write_config_keeps_the_rest(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    cfg = tmp_path / "exp.toml"
+    cfg.write_text(CONFIG)
+    url = "virtual://bottle?glove=1.0&pivot=2&speed=10&seed=3"
+    argv = ["calibrate", "pivot", "--port", url, "--station", "2", "--seconds", "10", "--json"]
+    assert main([*argv, "--write-config", str(cfg)]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert {"station", "tip_offset_cm", "pivot_cm", "rms_cm", "rotation_deg"} <= set(doc)
+    assert doc["station"] == 2 and doc["poses"] == 2400
+    assert np.linalg.norm(np.array(doc["tip_offset_cm"]) - [0.0, 0.0, -1.0]) < 0.1
+    assert doc["rotation_deg"] > 35.0
+    text = cfg.read_text()
+    assert text.startswith(CONFIG.rstrip("\n"))  # every old line and comment, in place
+    loaded = load_config(cfg)
+    assert loaded.tip_offset_cm[1] == (0.0, 0.0, -0.8)
+    assert np.allclose(loaded.tip_offset_cm[2], doc["tip_offset_cm"], atol=1e-4)
+    assert loaded.fingers == {1: "thumb", 2: "index"}
+
+
+def write_pivot_csv(path: Path, rocking_deg: float) -> None:
+    motion = PivotMotion.for_station(get_object("bottle"), np.array([0.0, 0.0, -1.0]), rocking_deg)
+    t = np.arange(0.0, 8.0, 1.0 / 120.0)
+    coil, rot = motion.poses(t)
+    coil = coil + np.random.default_rng(1).normal(0.0, 0.05, coil.shape)
+    q = quat_wxyz_from_rotation(rot)
+    q[::3] *= -1.0
+    rows = ["time_s,sensor,x_cm,y_cm,z_cm,qw,qx,qy,qz"]
+    for ti, p, qi in zip(t, coil, q, strict=True):
+        rows.append(",".join([repr(float(ti)), "4", *(repr(float(v)) for v in (*p, *qi))]))
+    path.write_text("\n".join(rows) + "\n")
+
+
+def test_offline_pivot_from_a_recording(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    rec = tmp_path / "pivot.csv"
+    write_pivot_csv(rec, 40.0)
+    assert main(["calibrate", "pivot", str(rec), "--station", "4"]) == 0
+    out = capsys.readouterr().out
+    assert "station 4, 960 poses" in out and "[tip_offset_cm] 4 = [" in out
+    assert main(["calibrate", "pivot", str(rec), "--station", "2"]) == 2
+    assert "has no samples of station 2 (stations: 4)" in capsys.readouterr().err
+
+
+def test_refusals_are_one_line_and_write_nothing(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    rec = tmp_path / "small.csv"
+    write_pivot_csv(rec, 6.0)
+    cfg = tmp_path / "exp.toml"
+    cfg.write_text(CONFIG)
+    assert main(["calibrate", "pivot", str(rec), "--station", "4", "--write-config", str(cfg)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "rotation range is" in err[0] and "rock the finger further" in err[0]
+    assert cfg.read_text() == CONFIG
+    assert main(["calibrate", "pivot", "--station", "4"]) == 2
+    assert "either --port URL (live) or a RECORDING" in capsys.readouterr().err
+
+
+def test_merge_replaces_appends_creates_and_refuses(tmp_path: Path) -> None:
+    f = tmp_path / "c.toml"
+    f.write_text(CONFIG)
+    merge_toml_table(f, "tip_offset_cm", {"1": [0.0, 0.0, -1.1]})
+    assert "1 = [0.0, 0.0, -1.1]\n" in f.read_text() and "calibrated last week" not in f.read_text()
+    assert "# my experiment" in f.read_text() and "cell_cm = 0.5   # the seed's" in f.read_text()
+    merge_toml_table(f, "map", {"sigma_cm": 0.25})
+    assert tomllib.loads(f.read_text())["map"] == {"cell_cm": 0.5, "sigma_cm": 0.25}
+    new = tmp_path / "new.toml"
+    merge_toml_table(new, "tip_offset_cm", {"3": [1.0, 2.0, 3.0]})
+    assert load_config(new).tip_offset_cm == {3: (1.0, 2.0, 3.0)}
+    session = tmp_path / "session.toml"
+    session.write_text('[config]\ncell_cm = 0.5\n\n[config.fingers]\n"2" = "index"\n\n[session]\nrows = 5\n')
+    merge_toml_table(session, "config.tip_offset_cm", {"2": [0.0, 0.0, -1.0]})
+    assert load_config(session).tip_offset_cm == {2: (0.0, 0.0, -1.0)}
+    assert tomllib.loads(session.read_text())["session"] == {"rows": 5}
+    inline = tmp_path / "inline.toml"
+    inline.write_text("tip_offset_cm = { 1 = [0.0, 0.0, -1.0] }\n")
+    with pytest.raises(ConfigError, match=r"cannot merge .* the file is unchanged"):
+        merge_toml_table(inline, "tip_offset_cm", {"2": [0.0, 0.0, -1.0]})
+    assert inline.read_text() == "tip_offset_cm = { 1 = [0.0, 0.0, -1.0] }\n"
