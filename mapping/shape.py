@@ -12,14 +12,12 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy.optimize import least_squares
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import ConvexHull, QhullError, cKDTree
-from scipy.spatial.transform import Rotation
-from scipy.special import beta
 
 from mapping.errors import MappingError
+from mapping.transforms import rotation_from_rotvec, rotvec_from_rotation
 
 #: The tracker's vertical: +Z is down, so "up" is -Z (height is measured along this axis).
 UP_TRACKER: tuple[float, float, float] = (0.0, 0.0, -1.0)
@@ -43,8 +41,19 @@ SUPERQUADRIC_FIELDS: tuple[str, ...] = (
 #: above 1.9 the shape is a pinched star that hand explorations never produce.
 E_MIN, E_MAX = 0.1, 1.9
 
-#: Points used by the coarse (every start) and fine (best starts) passes of the superquadric fit.
+#: Points used by the coarse (every start) and fine (the best start) passes of the superquadric
+#: fit, and their most Levenberg-Marquardt steps.
 COARSE_POINTS, FINE_POINTS = 200, 600
+COARSE_ITERATIONS, FINE_ITERATIONS = 6, 60
+
+#: Cylindrical starts about each of the two other moment axes (0 or 1).
+OTHER_AXIS_STARTS = 1
+
+#: The fit stops when a step lowers its cost by less than this fraction.
+RELATIVE_GAIN_STOP = 1e-5
+
+#: Initial Levenberg-Marquardt damping (relative to the diagonal of the normal equations).
+LM_LAMBDA0 = 1e-3
 
 #: A superquadric with more of the cells than this off its surface is not used for sizes.
 MAX_OUTLIER_FRACTION = 0.05
@@ -77,6 +86,9 @@ OUTERMOST_RANK = 1
 #: Azimuth sectors of the radial profile (30 degrees each).
 PROFILE_SECTORS = 12
 
+#: Candidate axes of revolution closer than this (degrees) to the vertical are not tried apart.
+SAME_AXIS_DEG = 5.0
+
 #: Fewest kept cells for the radial-profile stray test.
 MIN_PROFILE_CELLS = 20
 
@@ -103,7 +115,7 @@ class Superquadric:
 
     def params(self) -> np.ndarray:
         """(11,) `a1, a2, a3, e1, e2, cx, cy, cz, rx, ry, rz`: cm, unitless, cm, rotation vector (rad)."""
-        rv = Rotation.from_matrix(self.rotation).as_rotvec()
+        rv = rotvec_from_rotation(self.rotation)
         return np.concatenate([self.a_cm, [self.e1, self.e2], self.centre_cm, rv]).astype(float)
 
     @classmethod
@@ -117,20 +129,23 @@ class Superquadric:
             )
         if np.any(p[:3] <= 0) or np.any(p[3:5] <= 0):
             raise MappingError(f"superquadric sizes {p[:3]} and exponents {p[3:5]} must be > 0")
-        return cls(
-            p[:3].copy(), float(p[3]), float(p[4]), p[5:8].copy(), Rotation.from_rotvec(p[8:11]).as_matrix()
-        )
+        return cls(p[:3].copy(), float(p[3]), float(p[4]), p[5:8].copy(), rotation_from_rotvec(p[8:11]))
 
     @property
     def volume_cm3(self) -> float:
         """Closed-form volume 2 a1 a2 a3 e1 e2 B(e1/2 + 1, e1) B(e2/2, e2/2) (Jaklic et al.)."""
         a1, a2, a3 = self.a_cm
         e1, e2 = self.e1, self.e2
-        return float(2 * a1 * a2 * a3 * e1 * e2 * beta(e1 / 2 + 1, e1) * beta(e2 / 2, e2 / 2))
+        return float(2 * a1 * a2 * a3 * e1 * e2 * _beta(e1 / 2 + 1, e1) * _beta(e2 / 2, e2 / 2))
 
     def radial_distance(self, points: np.ndarray) -> np.ndarray:
         """(N,) signed radial distance (cm) of (N, 3) points to the surface: + outside, - inside."""
         return _radial_residual(self.params(), np.asarray(points, dtype=float))
+
+
+def _beta(x: float, y: float) -> float:
+    """Euler's beta function B(x, y), x, y > 0."""
+    return math.exp(math.lgamma(x) + math.lgamma(y) - math.lgamma(x + y))
 
 
 def _log_inside_outside(q: np.ndarray, a: np.ndarray, e1: float, e2: float) -> np.ndarray:
@@ -143,13 +158,178 @@ def _log_inside_outside(q: np.ndarray, a: np.ndarray, e1: float, e2: float) -> n
 
 def _radial_residual(params: np.ndarray, pts: np.ndarray) -> np.ndarray:
     """Signed distance along the ray from the centre: |q| (1 - F^(-e1/2)), cm."""
-    a = params[:3]
-    e1, e2 = params[3], params[4]
-    rot = Rotation.from_rotvec(params[8:11]).as_matrix()
-    q = (pts - params[5:8]) @ rot
-    log_f = _log_inside_outside(q, a, e1, e2)
-    norm = np.linalg.norm(q, axis=1)
-    return norm * -np.expm1(-0.5 * e1 * log_f)
+    rot = rotation_from_rotvec(params[8:11])
+    return _radial_and_jacobian(params[:3], params[3], params[4], params[5:8], rot, pts, jac=False)[0]
+
+
+def _radial_and_jacobian(
+    a: np.ndarray,
+    e1: float,
+    e2: float,
+    centre: np.ndarray,
+    rot: np.ndarray,
+    pts: np.ndarray,
+    *,
+    jac: bool = True,
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+    """Radial distances d (N,) cm of (N, 3) points and, with `jac`, their Jacobian (N, 11) with
+    respect to (a1, a2, a3, e1, e2, centre (3), w (3)), where w is a small turn of the superquadric's
+    own frame (rot <- rot @ exp([w]x)), the parametrisation the solver steps in. Also returns q (N, 3).
+
+    d = |q| (1 - s), s = F^(-e1/2), log F = logaddexp(G, C), G = (e2/e1) logaddexp(A, B),
+    A, B = (2/e2) log|q_x/a1|, log|q_y/a2|, C = (2/e1) log|q_z/a3|.
+    """
+    q = (pts - centre) @ rot
+    aq = np.abs(q)
+    u = aq / a
+    tiny = u < 1e-12
+    lr = np.log(np.where(tiny, 1e-12, u))
+    big_a, big_b = (2.0 / e2) * lr[:, 0], (2.0 / e2) * lr[:, 1]
+    lxy = np.logaddexp(big_a, big_b)
+    g_ = lxy * (e2 / e1)
+    c_ = (2.0 / e1) * lr[:, 2]
+    log_f = np.logaddexp(g_, c_)
+    norm = np.sqrt(np.einsum("ij,ij->i", q, q))
+    s = np.exp(-0.5 * e1 * log_f)
+    d = norm * (1.0 - s)
+    if not jac:
+        return d, None, q
+    sig_g = np.exp(g_ - log_f)
+    sig_c = 1.0 - sig_g
+    w_a = np.exp(big_a - lxy)
+    w_b = 1.0 - w_a
+    # d log F / d log|q_j/a_j|, zero where |q_j| was clamped
+    g = np.stack([sig_g * (2.0 / e1) * w_a, sig_g * (2.0 / e1) * w_b, sig_c * (2.0 / e1)], axis=1)
+    g[tiny] = 0.0
+    k = norm * s * (0.5 * e1)  # d d / d log F
+    out = np.empty((q.shape[0], 11))
+    out[:, 0:3] = -k[:, None] * g / a
+    dlogf_de1 = -(sig_g * g_ + sig_c * c_) / e1
+    dg_de2 = lxy / e1 - (2.0 / (e1 * e2)) * (w_a * lr[:, 0] + w_b * lr[:, 1])
+    out[:, 3] = norm * s * (0.5 * log_f) + k * dlogf_de1
+    out[:, 4] = k * sig_g * dg_de2
+    safe_q = np.where(aq < 1e-12, 1.0, q)
+    dq = k[:, None] * np.where(aq < 1e-12, 0.0, g / safe_q)
+    dq += ((1.0 - s) / np.maximum(norm, 1e-12))[:, None] * q
+    out[:, 5:8] = -dq @ rot.T
+    # dq x q, written out (np.cross costs more than the rest of this function)
+    out[:, 8] = dq[:, 1] * q[:, 2] - dq[:, 2] * q[:, 1]
+    out[:, 9] = dq[:, 2] * q[:, 0] - dq[:, 0] * q[:, 2]
+    out[:, 10] = dq[:, 0] * q[:, 1] - dq[:, 1] * q[:, 0]
+    return d, out, q
+
+
+@dataclass
+class _FitState:
+    """A superquadric while it is being fitted: half-sizes, exponents, centre, rotation (columns:
+    its axes in the input frame), the residuals and Jacobian there, and the robust cost."""
+
+    a: np.ndarray
+    e1: float
+    e2: float
+    centre: np.ndarray
+    rot: np.ndarray
+    res: np.ndarray
+    jac: np.ndarray
+    cost: float
+
+    def params(self) -> np.ndarray:
+        return np.concatenate([self.a, [self.e1, self.e2], self.centre, rotvec_from_rotation(self.rot)])
+
+
+class _SuperquadricProblem:
+    """The robust least-squares problem of `fit_superquadric` on a subset of the points.
+
+    Residuals: sqrt(weight) x radial distance per point, then one per axis penalising any half-size
+    beyond the data's reach along it (without caps explored, a longer superquadric fits the sides as
+    well; Solina's sqrt(a1 a2 a3) plays this role for the algebraic distance). Loss: soft-L1 of
+    scale `scale_cm`, minimised by Levenberg-Marquardt on iteratively reweighted residuals.
+    """
+
+    def __init__(self, pts: np.ndarray, sw: np.ndarray, scale_cm: float, a_max: float) -> None:
+        self.pts, self.sw, self.scale = pts, sw, scale_cm
+        self.a_lo, self.a_hi = 0.05 * scale_cm, a_max
+        self.over_k = math.sqrt(pts.shape[0]) / scale_cm
+
+    def state(self, a: np.ndarray, e1: float, e2: float, centre: np.ndarray, rot: np.ndarray) -> _FitState:
+        a = np.clip(a, self.a_lo, self.a_hi)
+        e1, e2 = float(np.clip(e1, E_MIN, E_MAX)), float(np.clip(e2, E_MIN, E_MAX))
+        d, j, q = _radial_and_jacobian(a, e1, e2, centre, rot, self.pts)
+        assert j is not None
+        reach = np.abs(q).max(axis=0) + self.scale
+        over = np.maximum(a - reach, 0.0) * self.over_k
+        res = np.concatenate([self.sw * d, over])
+        jac = np.zeros((res.size, 11))
+        jac[: d.size] = self.sw[:, None] * j
+        jac[d.size + np.arange(3), np.arange(3)] = np.where(over > 0, self.over_k, 0.0)
+        z = (res / self.scale) ** 2
+        cost = float(self.scale**2 * np.sum(np.sqrt(1.0 + z) - 1.0))
+        return _FitState(a, e1, e2, centre, rot, res, jac, cost if np.isfinite(cost) else math.inf)
+
+    def solve(self, st: _FitState, iterations: int) -> _FitState:
+        """Levenberg-Marquardt from `st` for at most `iterations` accepted steps (Nielsen's damping
+        update: it wastes fewer rejected steps than fixed factors)."""
+        lam, nu = LM_LAMBDA0, 2.0
+        for _ in range(iterations):
+            wt = (1.0 + (st.res / self.scale) ** 2) ** -0.25  # IRLS: sqrt of soft-L1's rho'
+            jw = st.jac * wt[:, None]
+            h = jw.T @ jw
+            grad = jw.T @ (st.res * wt)
+            diag = np.diag(h).copy() + 1e-12
+            while True:
+                try:
+                    step = np.linalg.solve(h + lam * np.diag(diag), -grad)
+                except np.linalg.LinAlgError:
+                    step = None
+                if step is not None and np.all(np.isfinite(step)):
+                    rot = st.rot @ rotation_from_rotvec(step[8:11])
+                    new = self.state(
+                        st.a + step[:3], st.e1 + step[3], st.e2 + step[4], st.centre + step[5:8], rot
+                    )
+                    predicted = -float(grad @ step + 0.5 * step @ h @ step)
+                    if new.cost < st.cost:
+                        break
+                lam *= nu
+                nu *= 2.0
+                if lam > 1e10:
+                    return st
+            gain = st.cost - new.cost
+            rho = gain / predicted if predicted > 0 else 1.0
+            lam = max(lam * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), 1e-9)
+            nu = 2.0
+            st = new
+            if gain <= RELATIVE_GAIN_STOP * st.cost:
+                break
+        return st
+
+
+def _moment_starts(
+    pts: np.ndarray, w: np.ndarray, scale_cm: float
+) -> list[tuple[np.ndarray, float, float, np.ndarray, np.ndarray]]:
+    """Starting superquadrics from the central moments: (a, e1, e2, centre, rotation) each.
+
+    The axis of symmetry is the moment axis whose variance stands out most from the other two (the
+    longest of a bottle, the shortest of a disc); it becomes the superquadric's z axis for a round,
+    a cylindrical and a box start; the other two axes take the cylindrical start too (a can whose
+    height is close to its diameter can be cut either way).
+    """
+    centre, axes, var = principal_axes(pts, w)
+    lv = np.log(np.maximum(var, 1e-12))
+    sym = 0 if (lv[0] - lv[1]) >= (lv[1] - lv[2]) else 2
+    starts = []
+    for z_axis in (sym, *(i for i in range(3) if i != sym)):
+        order = [i for i in range(3) if i != z_axis] + [z_axis]
+        rot = axes[order].T.copy()  # columns: sq x, y, z
+        if np.linalg.det(rot) < 0:
+            rot[:, 0] = -rot[:, 0]
+        q = (pts - centre) @ rot
+        p_lo, p_hi = np.percentile(q, [1, 99], axis=0)
+        half = np.maximum(0.5 * (p_hi - p_lo), scale_cm)
+        c0 = centre + rot @ (0.5 * (p_hi + p_lo))
+        shapes = ((1.0, 1.0), (0.3, 1.0), (0.3, 0.3)) if z_axis == sym else ((0.3, 1.0),) * OTHER_AXIS_STARTS
+        for e1, e2 in shapes:
+            starts.append((half, e1, e2, c0, rot))
+    return starts
 
 
 def fit_superquadric(
@@ -162,73 +342,43 @@ def fit_superquadric(
     """Robust least-squares superquadric through (N, 3) surface points (cm), N >= 11.
 
     Minimises the radial distance (cm) with a soft-L1 loss of scale `scale_cm` (about a cell), each
-    residual weighted by sqrt(weight). Initialised from the central moments, trying each principal
-    axis as the superquadric's z axis and a round, a cylindrical and a box start; the best wins.
+    residual weighted by sqrt(weight), by Levenberg-Marquardt with the analytic Jacobian. Started from
+    the central moments (`_moment_starts`: a round, a cylindrical and a box start about the axis of
+    symmetry, a cylindrical one about each other axis), each run briefly on a subsample; the best is
+    refined on more points. With `init` (a fit of nearly the same points) only that one is refined.
     """
     pts = _as_points(points)
     if pts.shape[0] < 11:
         raise MappingError(f"superquadric fit got {pts.shape[0]} points, expected at least 11")
     w = _as_weights(weights, pts.shape[0])
     sw = np.sqrt(w / w.mean())
-    centre, axes, _ = principal_axes(pts, w)
-    starts: list[np.ndarray] = []
-    if init is not None:
-        starts.append(init.params())
-    for z_axis in range(3):
-        order = [i for i in range(3) if i != z_axis] + [z_axis]
-        rot = axes[order].T  # columns: sq x, y, z
-        if np.linalg.det(rot) < 0:
-            rot[:, 0] = -rot[:, 0]
-        q = (pts - centre) @ rot
-        half = np.maximum(0.5 * (np.percentile(q, 99, axis=0) - np.percentile(q, 1, axis=0)), scale_cm)
-        c0 = centre + rot @ (0.5 * (np.percentile(q, 99, axis=0) + np.percentile(q, 1, axis=0)))
-        rv = Rotation.from_matrix(rot).as_rotvec()
-        for e1, e2 in ((1.0, 1.0), (0.3, 1.0), (0.3, 0.3)):
-            starts.append(np.concatenate([half, [e1, e2], c0, rv]))
     span = float(np.ptp(pts, axis=0).max())
-    lo = np.array([0.05 * scale_cm] * 3 + [E_MIN, E_MIN] + [-np.inf] * 3 + [-np.inf] * 3)
-    hi = np.array([2.0 * span + scale_cm] * 3 + [E_MAX, E_MAX] + [np.inf] * 6)
-
-    # coarse pass on a subsample from every start, then the two best refined on more points
+    a_max = 2.0 * span + scale_cm
     rng = np.random.default_rng(0)
     coarse = rng.choice(pts.shape[0], size=min(pts.shape[0], COARSE_POINTS), replace=False)
     fine = rng.choice(pts.shape[0], size=min(pts.shape[0], FINE_POINTS), replace=False)
-
-    def solve(x0: np.ndarray, idx: np.ndarray, nfev: int) -> Any:
-        p_sub, w_sub = pts[idx], sw[idx]
-
-        def fun(x: np.ndarray) -> np.ndarray:
-            # without caps explored, a longer superquadric fits the sides as well: penalise any
-            # half-size beyond the data's reach along that axis (Solina's sqrt(a1 a2 a3) plays
-            # this role for the algebraic distance)
-            q = (p_sub - x[5:8]) @ Rotation.from_rotvec(x[8:11]).as_matrix()
-            reach = np.abs(q).max(axis=0) + scale_cm
-            over = np.maximum(x[:3] - reach, 0.0) * (math.sqrt(p_sub.shape[0]) / scale_cm)
-            return np.concatenate([w_sub * _radial_residual(x, p_sub), over])
-
-        x0 = np.clip(x0, lo + 1e-9, hi - 1e-9)
-        try:
-            return least_squares(
-                fun, x0, bounds=(lo, hi), loss="soft_l1", f_scale=scale_cm, x_scale="jac", max_nfev=nfev
-            )
-        except ValueError:  # a start the solver cannot use; the others remain
-            return None
-
-    rough = [r for r in (solve(x0, coarse, 30) for x0 in starts) if r is not None]
-    if not rough:
-        raise MappingError("superquadric fit failed from every start")
-    rough.sort(key=lambda r: r.cost)
-    refined = [r for r in (solve(r.x, fine, 200) for r in rough[:2]) if r is not None]
-    best = min(refined or rough[:1], key=lambda r: r.cost)
-    x = best.x
-    r = _radial_residual(x, pts)
+    fine_problem = _SuperquadricProblem(pts[fine], sw[fine], scale_cm, a_max)
+    if init is not None:
+        best = fine_problem.state(init.a_cm, init.e1, init.e2, init.centre_cm, init.rotation)
+    else:
+        coarse_problem = _SuperquadricProblem(pts[coarse], sw[coarse], scale_cm, a_max)
+        rough = [
+            coarse_problem.solve(coarse_problem.state(*s), COARSE_ITERATIONS)
+            for s in _moment_starts(pts, w, scale_cm)
+        ]
+        top = min(rough, key=lambda s: s.cost)
+        if not math.isfinite(top.cost):
+            raise MappingError("superquadric fit failed from every start")
+        best = fine_problem.state(top.a, top.e1, top.e2, top.centre, top.rot)
+    best = fine_problem.solve(best, FINE_ITERATIONS)
+    d = _radial_and_jacobian(best.a, best.e1, best.e2, best.centre, best.rot, pts, jac=False)[0]
     return Superquadric(
-        x[:3].copy(),
-        float(x[3]),
-        float(x[4]),
-        x[5:8].copy(),
-        Rotation.from_rotvec(x[8:11]).as_matrix(),
-        rms_cm=float(np.sqrt(np.average(r * r, weights=w))),
+        best.a.copy(),
+        best.e1,
+        best.e2,
+        best.centre.copy(),
+        best.rot.copy(),
+        rms_cm=float(np.sqrt(np.average(d * d, weights=w))),
     )
 
 
@@ -490,6 +640,12 @@ class RevolutionProfile:
         return float(np.pi * np.sum(r * r) * dh)
 
 
+def _lerp(lo: np.ndarray, hi: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """lo + (hi - lo) t, evaluated from the nearer end as `np.quantile` does (same rounding)."""
+    diff = hi - lo
+    return np.where(t >= 0.5, hi - diff * (1.0 - t), lo + diff * t)
+
+
 def _window_stat(
     h: np.ndarray,
     values: np.ndarray,
@@ -502,35 +658,58 @@ def _window_stat(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The `q` quantile of `values` of the cells within +-`half` (cm) of each slice of `step` along h.
 
-    With `sector` (N,) int (the cells' azimuth sectors): the median over the sectors (holding at
-    least 2 of the window's cells, when `min_sectors` do) of each sector's `q` quantile, so a
-    dense blob of strays beside the body, in one or two sectors, cannot move it. Returns (per-cell
-    value of its slice (N,), slice centres (S,), per-slice value (S,), NaN where fewer than
-    `min_count` cells); the per-cell value interpolates across empty slices.
+    With `sector` (N,) int (the cells' azimuth sectors, 0 to `PROFILE_SECTORS` - 1): the median over
+    the sectors (holding at least 2 of the window's cells, when `min_sectors` do) of each sector's
+    `q` quantile, so a dense blob of strays beside the body, in one or two sectors, cannot move it.
+    Returns (per-cell value of its slice (N,), slice centres (S,), per-slice value (S,), NaN where
+    fewer than `min_count` cells); the per-cell value interpolates across empty slices. All slices
+    at once: every window's cells are laid out end to end and sorted together.
     """
     lo = float(h.min())
     n_s = math.floor((float(h.max()) - lo) / step) + 1
     sl = np.minimum(((h - lo) / step).astype(np.int64), n_s - 1)
     order = np.argsort(h, kind="stable")
     hs, vs = h[order], values[order]
-    ss = sector[order] if sector is not None else None
     centres = lo + (np.arange(n_s) + 0.5) * step
     a = np.searchsorted(hs, centres - half, "left")
     b = np.searchsorted(hs, centres + half, "right")
     val = np.full(n_s, np.nan)
-    for s in np.flatnonzero(b - a >= min_count):
-        v = vs[a[s] : b[s]]
-        if ss is not None:
-            sec = ss[a[s] : b[s]]
-            o = np.lexsort((v, sec))
-            sec, vo = sec[o], v[o]
-            _, first, counts = np.unique(sec, return_index=True, return_counts=True)
-            ok = counts >= 2
-            if ok.sum() >= min_sectors:
-                pos = first[ok] + np.floor(q * (counts[ok] - 1)).astype(np.int64)
-                val[s] = float(np.median(vo[pos]))
-                continue
-        val[s] = np.quantile(v, q)
+    live = np.flatnonzero(b - a >= min_count)
+    if live.size:
+        n_in = (b - a)[live]
+        start = np.cumsum(n_in) - n_in
+        win = np.repeat(np.arange(live.size), n_in)
+        pos = np.repeat(a[live] - start, n_in) + np.arange(int(n_in.sum()))
+        v = vs[pos]
+        # sorting by (window, value) as one integer key: the values' ranks (lexsort is 10x slower)
+        rank = np.empty(vs.size, dtype=np.int64)
+        rank[np.argsort(vs, kind="stable")] = np.arange(vs.size)
+        v_rank = rank[pos]
+        # the plain (linear) quantile of each window
+        vw = v[np.argsort(win * vs.size + v_rank)]
+        at = q * (n_in - 1)
+        i_lo = np.floor(at).astype(np.int64)
+        i_hi = np.minimum(i_lo + 1, n_in - 1)
+        out = _lerp(vw[start + i_lo], vw[start + i_hi], at - i_lo)
+        if sector is not None:
+            sec = sector[order][pos]
+            o = np.argsort((win * PROFILE_SECTORS + sec) * vs.size + v_rank)
+            key = win[o] * PROFILE_SECTORS + sec[o]
+            first = np.flatnonzero(np.concatenate([[True], key[1:] != key[:-1]]))
+            count = np.diff(np.append(first, key.size))
+            ok = count >= 2
+            g_win = win[o][first[ok]]
+            pick = o[first[ok] + np.floor(q * (count[ok] - 1)).astype(np.int64)]
+            n_ok = np.bincount(g_win, minlength=live.size)
+            # the median over each window's sectors
+            sv = v[pick[np.argsort(g_win * vs.size + v_rank[pick])]]
+            g_start = np.cumsum(n_ok) - n_ok
+            use = n_ok >= min_sectors
+            m1 = np.where(use, g_start + (n_ok - 1) // 2, 0)
+            m2 = np.where(use, g_start + n_ok // 2, 0)
+            if sv.size:
+                out = np.where(use, (sv[m1] + sv[m2]) / 2.0, out)
+        val[live] = out
     ok_s = np.flatnonzero(np.isfinite(val))
     if ok_s.size == 0:
         return np.full(h.shape, np.nan), centres, val
@@ -616,7 +795,9 @@ def _anisotropy(radial: np.ndarray, res: np.ndarray, axis: np.ndarray, band_cm: 
     b1, b2 = _across_basis(axis)
     phi = np.arctan2(radial[sel] @ b2, radial[sel] @ b1)
     cols = [np.ones(phi.size)] + [f(k * phi) for k in (2, 3, 4) for f in (np.cos, np.sin)]
-    coef, *_ = np.linalg.lstsq(np.stack(cols, axis=1), res[sel], rcond=None)
+    design = np.stack(cols, axis=1)
+    # the normal equations (7 x 7): lstsq on the tall matrix costs 30 times more
+    coef, *_ = np.linalg.lstsq(design.T @ design, design.T @ res[sel], rcond=None)
     return float(sum(math.hypot(coef[1 + 2 * i], coef[2 + 2 * i]) for i in range(3)))
 
 
@@ -898,7 +1079,9 @@ def _best_profile(
     smallest residual scale), so a lying bottle or a tilted can is profiled about its own axis."""
     _, axes, _ = principal_axes(points, weights)
     best: RevolutionProfile | None = None
-    for a in (up, *axes):
+    # a moment axis within a few degrees of `up` would give the same profile again
+    same = abs(axes @ up) >= math.cos(math.radians(SAME_AXIS_DEG))
+    for a in (up, *axes[~same]):
         pr = revolution_profile(points, a, cell_cm=cell_cm)
         if best is None or pr.scale_cm < best.scale_cm:
             best = pr

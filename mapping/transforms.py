@@ -9,6 +9,7 @@ one value or a stack: (3,) / (4,) / (3, 3) or (N, 3) / (N, 4) / (N, 3, 3).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -213,6 +214,46 @@ def quat_wxyz_from_euler_deg(euler_deg: object) -> np.ndarray:
 def euler_deg_from_quat_wxyz(quat_wxyz: object) -> np.ndarray:
     """Liberty Euler angles (degrees) of a scalar-first quaternion. (4,) -> (3,), (N, 4) -> (N, 3)."""
     return euler_deg_from_rotation(rotation_from_quat_wxyz(quat_wxyz))
+
+
+def rotation_from_rotvec(rotvec_rad: object) -> np.ndarray:
+    """Rotation matrices of rotation vectors (axis times angle, rad; Rodrigues). (3,) -> (3, 3),
+    (N, 3) -> (N, 3, 3)."""
+    v, single = _stack(rotvec_rad, (3,), "rotvec_rad")
+    if single:  # the fitting loops turn one frame at a time: plain floats are 10x faster here
+        x, y, z = (float(c) for c in v[0])
+        t = math.sqrt(x * x + y * y + z * z)
+        s1 = 1.0 - t * t / 6.0 if t < 1e-8 else math.sin(t) / t
+        c1 = 0.5 - t * t / 24.0 if t < 1e-8 else (1.0 - math.cos(t)) / (t * t)
+        return np.array(
+            [
+                [1.0 - c1 * (y * y + z * z), c1 * x * y - s1 * z, c1 * x * z + s1 * y],
+                [c1 * x * y + s1 * z, 1.0 - c1 * (x * x + z * z), c1 * y * z - s1 * x],
+                [c1 * x * z - s1 * y, c1 * y * z + s1 * x, 1.0 - c1 * (x * x + y * y)],
+            ]
+        )
+    angle = np.linalg.norm(v, axis=1)
+    small = angle < 1e-8
+    safe = np.where(small, 1.0, angle)
+    # sin(t)/t and (1 - cos t)/t^2 by their series near 0, where the quotients lose precision
+    s = np.where(small, 1.0 - angle**2 / 6.0, np.sin(safe) / safe)
+    c = np.where(small, 0.5 - angle**2 / 24.0, (1.0 - np.cos(safe)) / safe**2)
+    k = np.zeros((v.shape[0], 3, 3))
+    k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
+    k[:, 1, 0], k[:, 2, 0], k[:, 2, 1] = v[:, 2], -v[:, 1], v[:, 0]
+    r = np.eye(3) + s[:, None, None] * k + c[:, None, None] * (k @ k)
+    return _out(r, single)
+
+
+def rotvec_from_rotation(rotation: object) -> np.ndarray:
+    """Rotation vectors (rad, angle in [0, pi]) of rotation matrices. (3, 3) -> (3,), (N, 3, 3) -> (N, 3)."""
+    q = np.atleast_2d(quat_wxyz_from_rotation(rotation))
+    single = np.asarray(rotation).ndim == 2
+    xyz = q[:, 1:]
+    half = np.arctan2(np.linalg.norm(xyz, axis=1), q[:, 0])
+    sin_half = np.sin(half)
+    scale = np.where(sin_half > 1e-12, 2.0 * half / np.where(sin_half > 1e-12, sin_half, 1.0), 2.0)
+    return _out(xyz * scale[:, None], single)
 
 
 def rotation_angle_deg(rotation: object) -> np.ndarray:

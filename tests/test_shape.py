@@ -351,3 +351,47 @@ def test_superquadric_sizes_stop_at_the_cells() -> None:
     assert np.all(r.extent_cm <= spans + 1e-9)
     np.testing.assert_allclose(r.extent_cm, [12.0, 8.0, 6.0], atol=1.0)
     assert r.height_cm == pytest.approx(6.0, abs=1.0)
+
+
+def test_superquadric_jacobian_matches_finite_differences() -> None:
+    from mapping.shape import _radial_and_jacobian
+    from mapping.transforms import rotation_from_rotvec
+
+    rng = np.random.default_rng(3)
+    pts = rng.normal(size=(60, 3)) * 4.0
+    a, e1, e2 = np.array([3.0, 2.0, 5.0]), 0.6, 1.3
+    centre, rot = np.array([0.3, -0.2, 0.5]), rotation_from_rotvec([0.3, 0.2, -0.4])
+    _, jac, _ = _radial_and_jacobian(a, e1, e2, centre, rot, pts)
+    assert jac is not None
+
+    def d(step: np.ndarray) -> np.ndarray:
+        turned = rot @ rotation_from_rotvec(step[8:11])
+        return _radial_and_jacobian(
+            a + step[:3], e1 + step[3], e2 + step[4], centre + step[5:8], turned, pts, jac=False
+        )[0]
+
+    h = 1e-6
+    numeric = np.stack([(d(h * np.eye(11)[k]) - d(-h * np.eye(11)[k])) / (2 * h) for k in range(11)], 1)
+    np.testing.assert_allclose(jac, numeric, atol=1e-6)
+
+
+def test_window_quantiles_match_a_slice_by_slice_reference() -> None:
+    from mapping.shape import PROFILE_SECTORS, _window_stat
+
+    rng = np.random.default_rng(4)
+    h = np.round(rng.normal(0.0, 6.0, 800) / 0.5) * 0.5
+    v = rng.gamma(3.0, 1.5, 800)
+    sector = rng.integers(0, PROFILE_SECTORS, 800)
+    _, centres, got = _window_stat(h, v, 0.5, 1.0, 0.75, 3, sector)
+    for s, c in enumerate(centres):
+        inside = np.abs(h - c) <= 1.0 + 1e-12
+        if inside.sum() < 3:
+            assert np.isnan(got[s])
+            continue
+        per_sector = []
+        for k in range(PROFILE_SECTORS):
+            vals = np.sort(v[inside & (sector == k)])
+            if vals.size >= 2:
+                per_sector.append(vals[int(np.floor(0.75 * (vals.size - 1)))])
+        want = np.median(per_sector) if len(per_sector) >= 4 else np.quantile(v[inside], 0.75)
+        assert got[s] == pytest.approx(want, abs=1e-12)

@@ -254,3 +254,17 @@ def test_host_and_virtual_liberty_agree_on_the_conventions() -> None:
     r = rotation_from_euler_deg(e)
     np.testing.assert_allclose(euler_deg_to_matrix(e), r, atol=1e-12)
     np.testing.assert_allclose(matrix_to_quat_wxyz(r), quat_wxyz_from_rotation(r), atol=1e-9)
+
+
+def test_rotation_vectors_round_trip_and_match_scipy() -> None:
+    from scipy.spatial.transform import Rotation
+
+    from mapping.transforms import rotation_from_rotvec, rotvec_from_rotation
+
+    rng = np.random.default_rng(5)
+    v = rng.normal(size=(200, 3))
+    v[:3] = [[0.0, 0.0, 0.0], [1e-10, 0.0, 0.0], [0.0, 3.0, 0.0]]
+    np.testing.assert_allclose(rotation_from_rotvec(v), Rotation.from_rotvec(v).as_matrix(), atol=1e-12)
+    np.testing.assert_allclose(rotation_from_rotvec(v[7]), Rotation.from_rotvec(v[7]).as_matrix(), atol=1e-12)
+    back = rotation_from_rotvec(rotvec_from_rotation(rotation_from_rotvec(v)))
+    np.testing.assert_allclose(back, rotation_from_rotvec(v), atol=1e-12)
