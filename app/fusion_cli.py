@@ -13,6 +13,7 @@ How a command uses them (the cloud is loaded once, at start):
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +25,11 @@ from mapping.grid import GridSpec, UpdateStats
 from mapping.pointcloud import read_cloud
 from mapping.sensor_models import SensorModel, make_model
 from mapping.transforms import Pose
+
+log = logging.getLogger(__name__)
+#: A cloud spanning less than this many cm is almost surely not in centimetres (a metre cloud of a
+#: 30 cm object spans 0.3).
+CLOUD_MIN_SPAN_CM = 2.0
 
 
 def grid_spec(cfg: ExperimentConfig) -> GridSpec:
@@ -88,8 +94,35 @@ def build_fused_map(
     if cloud_path is not None:
         cloud_tracker_cm = load_vision_cloud(cloud_path, cfg)
     if cloud_tracker_cm is not None:
-        fmap.update(VISION, np.asarray(cloud_tracker_cm, dtype=np.float64).reshape(-1, 3))
+        xyz = np.asarray(cloud_tracker_cm, dtype=np.float64).reshape(-1, 3)
+        stats = fmap.update(VISION, xyz)
+        _warn_if_cloud_misses(xyz, stats, cfg, cloud_path)
     return fmap
+
+
+def _warn_if_cloud_misses(xyz: np.ndarray, stats: UpdateStats, cfg: ExperimentConfig, path: object) -> None:
+    """A cloud that adds nothing, or is far smaller than an object, is a unit or pose mistake: say so."""
+    name = f"cloud {path}" if path is not None else "the vision cloud"
+    finite = xyz[np.isfinite(xyz).all(axis=1)]
+    span = float(np.max(np.ptp(finite, axis=0))) if len(finite) else 0.0
+    if len(finite) > 1 and span < CLOUD_MIN_SPAN_CM:
+        log.warning(
+            "%s spans only %.3g units across: is it in metres? Clouds must be in centimetres "
+            "(%d of %d points fall in the workspace)",
+            name,
+            span,
+            stats.used,
+            len(xyz),
+        )
+    elif stats.used == 0:
+        log.warning(
+            "%s: none of its %d points fall in the workspace (origin %s cm, side %g cm); "
+            "check its units (cm) and the camera pose",
+            name,
+            len(xyz),
+            list(cfg.origin_cm),
+            cfg.side_cm,
+        )
 
 
 def update_fingers(

@@ -5,20 +5,25 @@
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import logging
 import os
 import shutil
 import socket
 import sys
+import tempfile
+import time
 import uuid
 from dataclasses import dataclass, field
 from datetime import timedelta
 from pathlib import Path
+from typing import Any
 from urllib.parse import quote
 
 import rerun as rr
 import rerun.blueprint as rrb
 
+from app import guarded_child
 from app.config import ConfigError
 
 APP_ID = "graspmap"
@@ -27,6 +32,10 @@ DEFAULT_WEB_PORT = 9090
 DEFAULT_CONNECT_URL = f"rerun+http://127.0.0.1:{DEFAULT_GRPC_PORT}/proxy"
 #: Memory the --serve gRPC server may keep for late viewers (oldest data dropped past it).
 SERVER_MEMORY_LIMIT = "512MiB"
+#: Where --serve listens unless --bind says otherwise: this machine only.
+DEFAULT_BIND = "127.0.0.1"
+#: Longest wait for the web viewer server to start listening (wall s).
+WEB_START_S = 30.0
 
 
 def batcher_config() -> rr.ChunkBatcherConfig:
@@ -41,8 +50,11 @@ def add_sink_args(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("Rerun output (default: spawn a viewer, or save without a display)")
     g.add_argument("--save", metavar="FILE.rrd", type=Path, help="write the recording to this file")
     g.add_argument(
-        "--serve", action="store_true", help="serve the web viewer on localhost (prints its address)"
+        "--serve",
+        action="store_true",
+        help=f"serve the web viewer on {DEFAULT_BIND} (prints its address; see --bind)",
     )
+    add_bind_arg(g)
     g.add_argument(
         "--connect",
         metavar="URL",
@@ -70,6 +82,72 @@ def add_sink_args(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def add_bind_arg(group: Any) -> None:
+    """--bind ADDR: the address --serve listens on (loopback unless asked)."""
+    group.add_argument(
+        "--bind",
+        metavar="ADDR",
+        default=DEFAULT_BIND,
+        help=f"address the --serve servers listen on (default {DEFAULT_BIND}: this machine only; "
+        "0.0.0.0 shares the viewer with the network, with a warning)",
+    )
+
+
+def check_bind(addr: str) -> str | None:
+    """Validate --bind; the stderr warning to print when it is not a loopback address (else None)."""
+    try:
+        ip = ipaddress.ip_address(addr)
+    except ValueError:
+        raise ConfigError(f"--bind {addr!r}: expected an IP address such as 127.0.0.1 or 0.0.0.0") from None
+    if ip.is_loopback:
+        return None
+    return (
+        f"warning: --bind {addr}: the viewer and the session data can be reached from the network "
+        "by anyone who can reach this machine (no authentication)"
+    )
+
+
+def check_port_free(host: str, port: int, flag: str) -> None:
+    """Raise ConfigError when `host:port` cannot be listened on (taken, or not allowed)."""
+    if not 0 <= port <= 65535:
+        raise ConfigError(f"{flag} {port}: expected a port 0-65535")
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as s:
+        # the servers themselves set SO_REUSEADDR: a port in TIME_WAIT is free, a listened one is not
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((host, port))
+        except OSError as err:
+            raise ConfigError(
+                f"{flag} {port}: cannot listen on {host}:{port} ({err.strerror}); is another viewer "
+                f"or session running? Give another port, or 0 for any free one"
+            ) from None
+
+
+def check_sink_args(args: argparse.Namespace) -> None:
+    """Check the sink flags before a session makes anything: --save writable, --bind an address,
+    explicit --serve ports free. Raises ConfigError naming the flag."""
+    from app.export import check_writable
+
+    save = getattr(args, "save", None)
+    if save is not None:
+        check_writable(save, "--save", suffix=".rrd", make_parents=True)
+    if getattr(args, "serve", False):
+        bind = str(getattr(args, "bind", DEFAULT_BIND))
+        check_bind(bind)
+        for flag in ("--grpc-port", "--web-port"):
+            port = getattr(args, flag[2:].replace("-", "_"), 0)
+            if port:
+                check_port_free(bind, int(port), flag)
+
+
+def url_host(bind: str) -> str:
+    """The host to put in printed URLs for a server bound to `bind`."""
+    if bind in ("0.0.0.0", "::"):
+        return socket.gethostname()
+    return f"[{bind}]" if ":" in bind else bind
+
+
 def has_display() -> bool:
     """True when an X11 or Wayland display is available for the native viewer."""
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
@@ -77,7 +155,8 @@ def has_display() -> bool:
 
 def free_port(host: str = "127.0.0.1") -> int:
     """A TCP port that was free a moment ago (for --grpc-port 0 / --web-port 0)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as s:
         s.bind((host, 0))
         return int(s.getsockname()[1])
 
@@ -100,6 +179,7 @@ class RerunOutput:
     web_url: str | None = None
     grpc_uri: str | None = None
     messages: list[str] = field(default_factory=list)
+    web_process: Any = None  # the web viewer server (a guarded `rerun` child) with --serve
     _closed: bool = False
 
     @property
@@ -121,10 +201,18 @@ class RerunOutput:
             self.rec.disconnect()
 
     def shutdown(self) -> None:
-        """Close, then also stop a --serve gRPC server."""
-        self.close()
-        if self.rec is not None and self.serving:
-            self.rec.disconnect()
+        """Close, then also stop the --serve servers (gRPC in-process, the web viewer child)."""
+        try:
+            self.close()
+            if self.rec is not None and self.serving:
+                self.rec.disconnect()
+        finally:
+            self.stop_web()
+
+    def stop_web(self) -> None:
+        """Stop the web viewer server child, if any (safe to call twice)."""
+        if self.web_process is not None:
+            guarded_child.stop(self.web_process)
 
     def __enter__(self) -> RerunOutput:
         return self
@@ -188,22 +276,32 @@ def open_output(
         save = Path(save)
         if save.suffix != ".rrd":
             raise ConfigError(f"--save {save}: expected a file name ending in .rrd")
-        save.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            save.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise ConfigError(f"--save {save}: cannot create {save.parent} ({err.strerror or err})") from None
         sinks.append(rr.FileSink(save))
         out.save_path = save
         if not messages:
             messages.append(f"saving the recording to {save}")
     if serve:
-        grpc_port = args.grpc_port or free_port()
-        web_port = args.web_port or free_port()
-        server = rr.GrpcServerSink(
-            bind_ip="127.0.0.1", port=grpc_port, server_memory_limit=SERVER_MEMORY_LIMIT
-        )
+        bind = str(getattr(args, "bind", DEFAULT_BIND))
+        warning = check_bind(bind)
+        if warning:
+            messages.append(warning)
+        # both ports are checked before anything listens: a taken port is an error now, not a
+        # traceback or a session streaming into nothing
+        grpc_port = args.grpc_port or free_port(bind)
+        web_port = args.web_port or free_port(bind)
+        check_port_free(bind, grpc_port, "--grpc-port")
+        check_port_free(bind, web_port, "--web-port")
+        server = rr.GrpcServerSink(bind_ip=bind, port=grpc_port, server_memory_limit=SERVER_MEMORY_LIMIT)
         sinks.append(server)
-        out.grpc_uri = server.uri
-        out.web_url = f"http://127.0.0.1:{web_port}/?url={quote(server.uri, safe='')}"
+        host = url_host(bind)
+        out.grpc_uri = f"rerun+http://{host}:{grpc_port}/proxy"
+        out.web_url = f"http://{host}:{web_port}/?url={quote(out.grpc_uri, safe='')}"
         messages.append(f"web viewer: {out.web_url}")
-        messages.append(f"native viewer: rerun {server.uri}")
+        messages.append(f"native viewer: rerun {out.grpc_uri}")
     if spawn:
         port = free_port()
         _put_rerun_on_path()
@@ -214,7 +312,72 @@ def open_output(
         sinks.append(rr.GrpcSink(connect))
         if not spawn:
             messages.append(f"streaming to {connect}")
-    rec.set_sinks(*sinks, default_blueprint=blueprint)  # type: ignore[arg-type]
+    try:
+        rec.set_sinks(*sinks, default_blueprint=blueprint)  # type: ignore[arg-type]
+    except RuntimeError as err:  # the file sink writes its header at once: a full disk shows here
+        raise ConfigError(f"cannot start the Rerun output: {err}") from None
     if serve:
-        rr.serve_web_viewer(web_port=web_port, open_browser=False, connect_to=out.grpc_uri)
+        try:
+            out.web_process = start_web_viewer(bind, web_port, out.grpc_uri)
+        except BaseException:
+            out.shutdown()
+            raise
     return out
+
+
+def web_viewer_command(bind: str, web_port: int, urls: list[str], *extra: str) -> list[str]:
+    """The `rerun` invocation that serves the web viewer on `bind:web_port` for `urls`.
+
+    `rr.serve_web_viewer` listens on every interface and has no bind option; the rerun CLI has
+    one (given a URL it serves only the viewer, no gRPC server of its own).
+    """
+    return [
+        str(guarded_child.rerun_binary()),
+        *urls,
+        *extra,
+        "--serve-web",
+        "--bind",
+        bind,
+        "--web-viewer-port",
+        str(web_port),
+    ]
+
+
+def start_web_viewer(bind: str, web_port: int, grpc_uri: str) -> Any:
+    """Start the web viewer server child on `bind:web_port` for `grpc_uri` and wait until it listens.
+
+    Returns its Popen (stop it with `guarded_child.stop`). Raises ConfigError when it exits or does
+    not listen within WEB_START_S, with the end of its output.
+    """
+    return start_guarded_server(web_viewer_command(bind, web_port, [grpc_uri]), bind, web_port)
+
+
+def start_guarded_server(cmd: list[str], bind: str, port: int) -> Any:
+    """Run `cmd` as a guarded child and wait until it listens on `bind:port` (see start_web_viewer)."""
+    host = "127.0.0.1" if bind in ("0.0.0.0", "") else ("::1" if bind == "::" else bind)
+    deadline = time.monotonic() + WEB_START_S
+    # the child's output goes to an unlinked file: nothing is left on disk, and it can be quoted
+    with tempfile.TemporaryFile() as log_file:
+        proc = guarded_child.start(cmd, stdout=log_file, stderr=log_file)
+        try:
+            while True:
+                if proc.poll() is not None:
+                    log_file.seek(0)
+                    tail = log_file.read().decode("utf-8", "replace").strip().splitlines()[-3:]
+                    raise ConfigError(
+                        f"the web viewer server on {bind}:{port} exited with status {proc.returncode}: "
+                        + (" / ".join(tail) or "no output")
+                    )
+                try:
+                    with socket.create_connection((host, port), timeout=0.5):
+                        return proc
+                except OSError:
+                    pass
+                if time.monotonic() > deadline:
+                    raise ConfigError(
+                        f"the web viewer server did not listen on {bind}:{port} within {WEB_START_S:g} s"
+                    )
+                time.sleep(0.05)  # polling a starting process: there is nothing to wait on
+        except BaseException:
+            guarded_child.stop(proc)
+            raise

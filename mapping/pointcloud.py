@@ -224,6 +224,8 @@ def read_cloud(path: str | Path) -> np.ndarray:
     returned as they are; the map counts and ignores them.
     """
     p = Path(path)
+    if p.is_dir():
+        raise MappingError(f"point cloud {p} is a directory, expected a .ply or .npy file")
     if not p.is_file():
         raise MappingError(f"point cloud {p} does not exist")
     if p.suffix.lower() == ".npy":

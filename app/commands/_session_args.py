@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import math
+import shutil
 import signal
 import sys
 import threading
@@ -58,7 +60,7 @@ def add_session_args(parser: argparse.ArgumentParser, *, seconds_default: float 
     g.add_argument(
         "--seconds",
         metavar="N",
-        type=float,
+        type=parse_seconds,
         default=seconds_default,
         help="stop after N seconds of device time"
         + (f" (default {seconds_default:g})" if seconds_default else ""),
@@ -100,6 +102,21 @@ def session_config(args: argparse.Namespace, **overrides: Any) -> ExperimentConf
     }
     flags.update(overrides)
     return with_tip_offsets(load_config(args.config, flags), getattr(args, "tip_offset", None))
+
+
+def check_session_args(args: argparse.Namespace) -> None:
+    """Everything a session could only find out at its end, checked before it starts: --export
+    and --save writable, --fuse-cloud a file, the --serve address and ports."""
+    from app.export import check_writable
+    from app.sinks import check_sink_args
+
+    if args.export is not None:
+        check_writable(args.export, "--export")
+    cloud = getattr(args, "fuse_cloud", None)
+    if cloud is not None and not Path(cloud).is_file():
+        what = "is a directory" if Path(cloud).is_dir() else "does not exist"
+        raise ConfigError(f"--fuse-cloud {cloud} {what}, expected a .ply or .npy file")
+    check_sink_args(args)
 
 
 def session_directory(args: argparse.Namespace, *, record: bool) -> Path | None:
@@ -199,18 +216,22 @@ def run_session(
     """
     from devices.io.recorder import SessionRecorder
 
+    check_session_args(args)
+    # a directory this command makes is removed again if the session cannot start
+    made_dir = args.record is None or not Path(args.record).exists()
     session_dir = session_directory(args, record=record)
     recorder = None
-    if record:
-        assert session_dir is not None
-        recorder = SessionRecorder(session_dir, config_toml=config_to_toml(cfg), identity=identity)
     out_dir = session_dir
-    if out_dir is None and not (args.save or args.serve or args.connect or args.headless):
-        from devices.io.session import new_session_dir
-
-        out_dir = new_session_dir(RECORDINGS_ROOT)
     output = None
     try:
+        if record:
+            assert session_dir is not None
+            recorder = SessionRecorder(session_dir, config_toml=config_to_toml(cfg), identity=identity)
+        if out_dir is None and not (args.save or args.serve or args.connect or args.headless):
+            from devices.io.session import new_session_dir
+
+            out_dir = new_session_dir(RECORDINGS_ROOT)
+            made_dir = True
         output = open_output(args, make_blueprint(cfg), out_dir)
         for line in output.messages:
             print(f"graspmap {name}: {line}", file=sys.stderr)
@@ -229,11 +250,13 @@ def run_session(
             per_finger_maps=bool(getattr(args, "per_finger_maps", False)),
         )
     except BaseException:
-        # nothing ran yet: leave no open recording or stream behind
+        # nothing ran yet: leave no open recording, stream or empty session directory behind
         if recorder is not None:
             recorder.close()
         if output is not None:
             output.shutdown()
+        if made_dir and out_dir is not None:
+            shutil.rmtree(out_dir, ignore_errors=True)
         raise
     previous = _sigterm_stops(stop)
     try:
@@ -278,6 +301,17 @@ def _sigterm_stops(stop: threading.Event) -> Any:
 def _restore_sigterm(previous: Any) -> None:
     if previous is not None:
         signal.signal(signal.SIGTERM, previous)
+
+
+def parse_seconds(text: str) -> float:
+    """`--seconds N` for argparse: a finite number > 0 (nan would never end, -1 never start)."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"seconds {text!r}: expected a number > 0") from None
+    if not (v > 0 and math.isfinite(v)):
+        raise argparse.ArgumentTypeError(f"seconds {text!r}: expected a finite number > 0")
+    return v
 
 
 def parse_speed(text: str) -> float:

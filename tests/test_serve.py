@@ -1,0 +1,158 @@
+"""--serve listens on loopback unless --bind says otherwise, a taken port is a clear error before the
+session starts, and no server outlives the command (ended normally, by SIGTERM or by SIGKILL)."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from app.config import ConfigError, ExperimentConfig
+from app.sinks import add_sink_args, check_bind, open_output
+from app.streaming import make_blueprint
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def listen_addresses(port: int) -> set[str]:
+    """Local addresses (dotted IPv4 or "::"-style hex for IPv6) listening on TCP `port` (Linux)."""
+    found: set[str] = set()
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        if not Path(table).exists():
+            continue
+        for line in Path(table).read_text().splitlines()[1:]:
+            fields = line.split()
+            addr, hexport = fields[1].split(":")
+            if int(hexport, 16) != port or fields[3] != "0A":  # 0A = LISTEN
+                continue
+            if len(addr) == 8:
+                found.add(socket.inet_ntoa(bytes.fromhex(addr)[::-1]))
+            else:
+                found.add("ipv6:" + addr)
+    return found
+
+
+def _args(*argv: str) -> argparse.Namespace:
+    ap = argparse.ArgumentParser()
+    add_sink_args(ap)
+    return ap.parse_args(list(argv))
+
+
+def _free() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _gone(pid: int, timeout_s: float = 10.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return True
+        # a zombie is gone for our purposes: it holds no port
+        stat = Path(f"/proc/{pid}/stat")
+        if stat.exists() and stat.read_text().split(")")[-1].split()[0] == "Z":
+            return True
+        time.sleep(0.1)  # waiting for another process to exit: nothing to block on
+    return False
+
+
+def test_serve_listens_on_loopback_only_and_stops_its_servers() -> None:
+    grpc, web = _free(), _free()
+    out = open_output(
+        _args("--serve", "--grpc-port", str(grpc), "--web-port", str(web)),
+        make_blueprint(ExperimentConfig()),
+        None,
+    )
+    try:
+        assert listen_addresses(web) == {"127.0.0.1"}
+        assert listen_addresses(grpc) == {"127.0.0.1"}
+        assert out.web_url is not None and out.web_url.startswith(f"http://127.0.0.1:{web}/")
+        child = out.web_process
+        assert child is not None and child.poll() is None
+    finally:
+        out.shutdown()
+    assert child.poll() is not None  # the web viewer server ended with the output
+    assert listen_addresses(web) == set()
+
+
+def test_bind_other_than_loopback_warns_and_bad_address_is_refused() -> None:
+    assert check_bind("127.0.0.1") is None and check_bind("::1") is None
+    warning = check_bind("0.0.0.0")
+    assert warning is not None and "network" in warning and "0.0.0.0" in warning
+    with pytest.raises(ConfigError, match="--bind 'localhost-ish'"):
+        check_bind("localhost-ish")
+    assert _args("--serve").bind == "127.0.0.1"
+
+
+@pytest.mark.parametrize("which", ["--web-port", "--grpc-port"])
+def test_a_taken_port_is_a_clear_error_before_anything_runs(which: str) -> None:
+    with socket.create_server(("127.0.0.1", 0)) as taken:
+        port = taken.getsockname()[1]
+        other = _free()
+        ports = {"--web-port": other, "--grpc-port": other} | {which: port}
+        argv = ["--serve", "--grpc-port", str(ports["--grpc-port"]), "--web-port", str(ports["--web-port"])]
+        t0 = time.monotonic()
+        with pytest.raises(ConfigError) as info:
+            open_output(_args(*argv), make_blueprint(ExperimentConfig()), None)
+        assert time.monotonic() - t0 < 10
+    msg = str(info.value)
+    assert f"{which} {port}" in msg and "0 for any free one" in msg
+    assert listen_addresses(other) == set()  # nothing was left listening
+
+
+def test_the_demo_with_a_taken_port_exits_2_with_one_line(tmp_path: Path) -> None:
+    with socket.create_server(("127.0.0.1", 0)) as taken:
+        port = taken.getsockname()[1]
+        p = subprocess.run(
+            [
+                *(sys.executable, "-m", "app", "demo", "--seconds", "2", "--speed", "6", "--serve"),
+                *("--grpc-port", str(port), "--web-port", "0", "--record", str(tmp_path / "s")),
+                "--no-progress",
+            ],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+    assert p.returncode == 2, p.stderr
+    assert f"--grpc-port {port}" in p.stderr and "Traceback" not in p.stderr
+    assert not (tmp_path / "s").exists()  # refused before the session directory was made
+
+
+SERVE_THEN_SLEEP = """
+import argparse, sys, time
+from app.config import ExperimentConfig
+from app.sinks import add_sink_args, open_output
+from app.streaming import make_blueprint
+ap = argparse.ArgumentParser(); add_sink_args(ap)
+out = open_output(ap.parse_args(["--serve", "--grpc-port", "0", "--web-port", "0"]),
+                  make_blueprint(ExperimentConfig()), None)
+print(out.web_process.pid, out.web_url, flush=True)
+time.sleep(120)
+"""
+
+
+def test_a_killed_session_leaves_no_web_viewer_server() -> None:
+    proc = subprocess.Popen(
+        [sys.executable, "-c", SERVE_THEN_SLEEP], cwd=ROOT, stdout=subprocess.PIPE, text=True
+    )
+    try:
+        assert proc.stdout is not None
+        child_pid = int(proc.stdout.readline().split()[0])
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+        assert _gone(child_pid), "the rerun web viewer server outlived its SIGKILLed parent"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)

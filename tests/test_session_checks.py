@@ -1,0 +1,69 @@
+"""Session flags that could only fail at the end of a session are refused before it starts, with one
+line and exit status 2, leaving no session directory behind."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def demo(tmp_path: Path, *argv: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "app", "demo", "--speed", "6", "--record", str(tmp_path / "s"), *argv],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+@pytest.mark.parametrize("value", ["nan", "inf", "-1", "0"])
+def test_seconds_must_be_finite_and_positive(tmp_path: Path, value: str) -> None:
+    p = demo(tmp_path, "--no-progress", "--seconds", value)
+    assert p.returncode == 2
+    assert f"--seconds: seconds '{value}'" in p.stderr and "expected a finite number > 0" in p.stderr
+    assert not (tmp_path / "s").exists()
+
+
+def test_an_unwritable_export_is_refused_before_the_session(tmp_path: Path) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    p = demo(tmp_path, "--no-progress", "--seconds", "30", "--headless", "--export", str(blocker / "x.npz"))
+    assert p.returncode == 2, p.stderr
+    assert f"--export {blocker / 'x.npz'}" in p.stderr and "Traceback" not in p.stderr
+    assert "session ended" not in p.stdout  # refused up front, not after 30 s of session
+    assert not (tmp_path / "s").exists()
+
+
+def test_an_unwritable_save_is_one_line_and_leaves_no_directory(tmp_path: Path) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    p = demo(tmp_path, "--no-progress", "--seconds", "2", "--save", str(blocker / "x.rrd"))
+    assert p.returncode == 2, p.stderr
+    assert "--save" in p.stderr and "Traceback" not in p.stderr
+    assert not (tmp_path / "s").exists()
+
+
+def test_a_save_on_a_full_disk_is_one_line_and_leaves_no_directory(tmp_path: Path) -> None:
+    full = tmp_path / "full.rrd"
+    full.symlink_to("/dev/full")  # every write fails with ENOSPC, as on a full disk
+    p = demo(tmp_path, "--no-progress", "--seconds", "2", "--save", str(full))
+    assert p.returncode == 2, p.stderr
+    assert "No space left on device" in p.stderr and "Traceback" not in p.stderr
+    assert not (tmp_path / "s").exists()
+
+
+def test_fuse_cloud_given_a_directory_says_so(tmp_path: Path) -> None:
+    p = demo(tmp_path, "--no-progress", "--seconds", "2", "--headless", "--fuse-cloud", str(tmp_path))
+    assert p.returncode == 2
+    assert f"--fuse-cloud {tmp_path} is a directory" in p.stderr
+    from mapping.errors import MappingError
+    from mapping.pointcloud import read_cloud
+
+    with pytest.raises(MappingError, match="is a directory"):
+        read_cloud(tmp_path)
