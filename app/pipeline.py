@@ -285,7 +285,7 @@ class Session:
         self._t_last = max(self._t_last, float(np.max(batch.t_s)))
         prep = self.pre.process(batch)
         res.finger_samples += len(prep.fingers)
-        self.streamer.log_samples(prep.fingers)
+        self.streamer.log_samples(prep.fingers, prep.contact_xyz_cm)
         self._take_prepared(prep)
 
     def _take_prepared(self, prep: Prepared) -> None:

@@ -30,6 +30,9 @@ UPDATE = "update"
 WORLD = "world"
 WORKSPACE = "world/workspace"
 FINGERS = "world/fingers"
+#: Under each finger with a tip offset: the contact point mapped, and the segment coil -> contact.
+CONTACT = "contact"
+TIP_SEGMENT = "tip_offset"
 OCCUPIED = "world/map/occupied"
 SOURCES = "world/map/sources"
 CENTROID = "world/centroid"
@@ -47,6 +50,9 @@ LOG = "log"
 
 #: Seconds of finger trail the default blueprint shows behind the time cursor.
 TRAIL_S = 3.0
+#: Most coil-to-contact segments streamed per finger and device second (the points go at full rate;
+#: a segment per sample would triple the file for what the eye reads from a few dozen).
+SEGMENT_HZ = 30.0
 #: Length (cm) of the axes drawn at `world/object_pose` (with a reference station).
 POSE_AXIS_CM = 5.0
 #: Rings of latitude of the streamed superquadric mesh (`object/fit`; 2n meridians).
@@ -155,6 +161,10 @@ class RerunStreamer:
         self.origin_cm = np.asarray(cfg.origin_cm, dtype=np.float64)
         self._names = {int(st): cfg.finger_name(st) for st in cfg.fingers}
         self._buf: dict[int, list[SampleBatch]] = {}
+        #: stations with a tip offset, and their contact points waiting to be sent (as batches)
+        self._offset_stations = {int(st) for st in cfg.fingers if cfg.tip_offset(st) is not None}
+        self._contact_buf: dict[int, list[SampleBatch]] = {}
+        self._segment_next_t: dict[int, float] = {}
         self._buf_rows = 0
         self._buf_since = time.monotonic()
         self._last_centroid: np.ndarray | None = None
@@ -189,6 +199,18 @@ class RerunStreamer:
         for i, (_st, name) in enumerate(sorted(self._names.items())):
             colour = _FINGER_COLOURS[i % len(_FINGER_COLOURS)]
             rec.log(f"{FINGERS}/{name}", rr.Points3D.from_fields(colors=[colour], radii=[0.25]), static=True)
+            if _st in self._offset_stations:
+                pale = np.concatenate([(colour[:3] // 2 + 127), [255]]).astype(np.uint8)
+                rec.log(
+                    f"{FINGERS}/{name}/{CONTACT}",
+                    rr.Points3D.from_fields(colors=[pale], radii=[0.18]),
+                    static=True,
+                )
+                rec.log(
+                    f"{FINGERS}/{name}/{TIP_SEGMENT}",
+                    rr.LineStrips3D.from_fields(colors=[[200, 200, 200, 255]], radii=[0.04]),
+                    static=True,
+                )
         rec.log(CENTROID, rr.Points3D.from_fields(colors=[[20, 20, 20, 255]], radii=[0.6]), static=True)
         if self.cfg.reference_station is not None:
             # the moving object's frame is drawn as axes; its pose is logged per sample
@@ -197,12 +219,18 @@ class RerunStreamer:
             rec.log(f"{PLOT_CENTROID}/{axis}", rr.SeriesLines(colors=[colour], names=[axis]), static=True)
 
     # ------------------------------------------------------------------ samples
-    def log_samples(self, fingers: SampleBatch) -> None:
-        """Queue finger samples (tracker frame cm, device time) for `world/fingers/<name>`."""
+    def log_samples(self, fingers: SampleBatch, contact_xyz_cm: np.ndarray | None = None) -> None:
+        """Queue finger samples (tracker frame cm, device time) for `world/fingers/<name>` (the coils),
+        and for fingers with a tip offset their contact points (F, 3) under `.../contact` and the
+        segments between the two under `.../tip_offset`."""
         if self.rec is None or len(fingers) == 0:
             return
         for st in np.unique(fingers.station):
-            self._buf.setdefault(int(st), []).append(fingers.select(fingers.station == st))
+            mine = fingers.station == st
+            self._buf.setdefault(int(st), []).append(fingers.select(mine))
+            if contact_xyz_cm is not None and int(st) in self._offset_stations:
+                at = SampleBatch.from_arrays(fingers.t_s[mine], fingers.station[mine], contact_xyz_cm[mine])
+                self._contact_buf.setdefault(int(st), []).append(at)
         self._buf_rows += len(fingers)
         if self._buf_rows >= self.flush_rows or time.monotonic() - self._buf_since >= self.flush_s:
             self.flush_samples()
@@ -222,8 +250,42 @@ class RerunStreamer:
                 columns=rr.Points3D.columns(positions=b.xyz_cm[order]),
             )
             self.samples_sent += len(b)
+            if st in self._contact_buf:
+                self._send_contacts(st, name, b.t_s[order], b.xyz_cm[order], self._contact_buf[st])
         self._buf.clear()
+        self._contact_buf.clear()
         self._buf_rows = 0
+
+    def _send_contacts(
+        self, st: int, name: str, t_s: np.ndarray, coil: np.ndarray, parts: list[SampleBatch]
+    ) -> None:
+        """Contact points at full rate and coil -> contact segments at SEGMENT_HZ, for one finger."""
+        assert self.rec is not None
+        c = SampleBatch.concat(parts)
+        order = np.argsort(c.t_s, kind="stable")
+        t, contact = c.t_s[order], c.xyz_cm[order]
+        ok = np.isfinite(contact).all(axis=1)
+        if not ok.any() or len(t) != len(t_s):
+            return
+        path = f"{FINGERS}/{name}"
+        self.rec.send_columns(
+            f"{path}/{CONTACT}",
+            indexes=[rr.TimeColumn(SENSOR_TIME, duration=t[ok])],
+            columns=rr.Points3D.columns(positions=contact[ok]),
+        )
+        keep = np.zeros(len(t), dtype=bool)
+        nxt = self._segment_next_t.get(st, -np.inf)
+        for i in np.flatnonzero(ok):  # at most a few hundred per flush
+            if t[i] >= nxt:
+                keep[i] = True
+                nxt = t[i] + 1.0 / SEGMENT_HZ
+        self._segment_next_t[st] = nxt
+        if keep.any():
+            self.rec.send_columns(
+                f"{path}/{TIP_SEGMENT}",
+                indexes=[rr.TimeColumn(SENSOR_TIME, duration=t[keep])],
+                columns=rr.LineStrips3D.columns(strips=np.stack([coil[keep], contact[keep]], axis=1)),
+            )
 
     # ------------------------------------------------------------------ map
     def _set_time(self, t_s: float, update: int | None) -> None:
@@ -429,6 +491,10 @@ def make_blueprint(
     overrides: dict[str, object] = {
         f"/{FINGERS}/{cfg.finger_name(st)}": _trail(trail_s) for st in sorted(cfg.fingers)
     }
+    for st in sorted(cfg.fingers):
+        if cfg.tip_offset(st) is not None:
+            for child in (CONTACT, TIP_SEGMENT):
+                overrides[f"/{FINGERS}/{cfg.finger_name(st)}/{child}"] = _trail(trail_s)
     overrides[f"/{CENTROID_PATH}"] = whole_path
     if extra_overrides:
         overrides.update(extra_overrides)

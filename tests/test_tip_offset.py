@@ -141,17 +141,27 @@ def test_virtual_unit_answers_n_and_a_stylus_reports_its_tip() -> None:
 def gloved_session(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A 20 s demo with a 1 cm glove and the true offsets, through the driver, recorded."""
     d = tmp_path_factory.mktemp("glove") / "session"
-    argv = ["demo", "--glove", "1.0", "--speed", "10", "--seconds", "20", "--headless"]
+    argv = [
+        "demo",
+        "--glove",
+        "1.0",
+        "--speed",
+        "10",
+        "--seconds",
+        "20",
+        "--save",
+        str(d.parent / "glove.rrd"),
+    ]
     for st in (1, 2, 3):
         argv += ["--tip-offset", f"{st}:0,0,-1.0"]
     assert main([*argv, "--record", str(d), "--no-progress"]) == 0
     return d
 
 
-def _mean_distance(npz: Path) -> float:
+def _median_distance(npz: Path) -> float:
     with np.load(npz) as z:
         cells = (z["occupied_ijk"] + 0.5) * float(z["cell_cm"]) + z["origin_cm"]
-    return float(np.mean(get_object("bottle").signed_distance(cells)))
+    return float(np.median(get_object("bottle").signed_distance(cells)))
 
 
 def test_recording_is_raw_and_remaps_with_another_config(gloved_session: Path, tmp_path: Path) -> None:
@@ -176,5 +186,30 @@ def test_recording_is_raw_and_remaps_with_another_config(gloved_session: Path, t
         == 0
     )
     # the recorded offsets map the pads onto the surface; none leaves the map a centimetre out
-    assert abs(_mean_distance(with_offsets)) < 0.35
-    assert _mean_distance(without) - _mean_distance(with_offsets) > 0.5
+    near, far = _median_distance(with_offsets), _median_distance(without)
+    assert far - near > 0.6
+    assert abs(near) < 0.3
+
+
+def test_rerun_shows_coil_contact_and_the_segment_between(gloved_session: Path) -> None:
+    from rerun.chunk import RrdReader
+
+    rows: dict[str, list] = {}
+    for ch in RrdReader(gloved_session.parent / "glove.rrd").stream():
+        if not ch.is_static:
+            rows.setdefault(ch.entity_path, []).append(ch.to_record_batch())
+
+    def column(path: str, name: str) -> list:
+        # sensor_time is a duration in ns; as int64 it converts without loss
+        cols = [rb.column(name) for rb in rows[path]]
+        return [v for c in cols for v in (c.cast("int64") if name == "sensor_time" else c).to_pylist()]
+
+    coil = column("/world/fingers/index", "Points3D:positions")
+    contact = column("/world/fingers/index/contact", "Points3D:positions")
+    assert len(contact) == len(coil) > 100  # every sample's contact point
+    seg = np.array([row[0] for row in column("/world/fingers/index/tip_offset", "LineStrips3D:strips")])
+    t = np.array(column("/world/fingers/index/tip_offset", "sensor_time"), dtype=np.float64) / 1e9
+    assert seg.shape[1:] == (2, 3) and 10 < len(seg) <= len(coil)
+    assert np.diff(np.sort(t)).min() >= 1.0 / 30.0 - 1e-6  # rate-limited
+    # coil to contact is the 1 cm offset, rotated: its length is the offset's
+    assert np.allclose(np.linalg.norm(seg[:, 1] - seg[:, 0], axis=1), 1.0, atol=1e-4)
