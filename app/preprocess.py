@@ -99,6 +99,8 @@ class SamplePreprocessor:
     def __init__(self, cfg: ExperimentConfig) -> None:
         self.cfg = cfg
         self._finger_stations = np.array(sorted(cfg.fingers), dtype=np.int64)
+        self._finger_table = np.zeros(int(self._finger_stations.max(initial=16)) + 1, dtype=bool)
+        self._finger_table[self._finger_stations] = True
         #: sensor-frame tip offsets (3,) cm of the finger stations that have one
         self._offsets: dict[int, np.ndarray] = {
             st: np.asarray(off, dtype=np.float64)
@@ -128,7 +130,7 @@ class SamplePreprocessor:
         """Split `batch`; the mapped positions are tracker-frame cm (object-frame corrected)."""
         cfg = self.cfg
         # 1. stations: fingers are mapped, the reference station gives the object's pose
-        fingers = batch.select(np.isin(batch.station, self._finger_stations))
+        fingers = batch.select(self._is_finger(batch.station))
         if cfg.reference_station is not None:
             reference = batch.select(batch.station == cfg.reference_station)
         else:
@@ -182,6 +184,14 @@ class SamplePreprocessor:
             object_pose_t_s=pose_t,
             contact_xyz_cm=contact,
         )
+
+    def _is_finger(self, station: np.ndarray) -> np.ndarray:
+        """(N,) bool: which stations are fingers, by a lookup table (np.isin sorts every call)."""
+        table = self._finger_table
+        inside = (station >= 0) & (station < table.size)
+        if inside.all():
+            return table[station]
+        return inside & table[np.where(inside, station, 0)]
 
     def _contact_points(self, fingers: SampleBatch) -> np.ndarray:
         """(F, 3) contact points of `fingers`: p + R @ offset where a station has an offset."""

@@ -6,9 +6,16 @@ source saw (connection, identity, frame gap, error flag, reconnect...). Both tra
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
+from typing import Any
 
 import numpy as np
+
+
+def constant(n: int, value: float, dtype: Any = np.int64) -> np.ndarray:
+    """(n,) read-only array of one `value` that takes no memory (a broadcast view): the
+    placeholder of an item the source does not report (-1 for frame, distortion, stylus, sync)."""
+    return np.broadcast_to(np.asarray(value, dtype=dtype), (n,))
 
 
 @dataclass(frozen=True)
@@ -60,14 +67,15 @@ class SampleBatch:
         quat_wxyz: np.ndarray | None = None,
         euler_deg: np.ndarray | None = None,
     ) -> SampleBatch:
-        """Build a batch, filling absent optional columns with -1 (flags with 0, host time with t_s)."""
+        """Build a batch, filling absent optional columns with -1 (flags with 0, host time with t_s);
+        the fills are read-only `constant` views, so an absent column costs no memory."""
         t = np.asarray(t_s, dtype=np.float64).reshape(-1)
         n = t.shape[0]
         xyz = np.asarray(xyz_cm, dtype=np.float64).reshape(n, 3)
 
         def ints(a: np.ndarray | None, fill: int, dtype: type = np.int64) -> np.ndarray:
             if a is None:
-                return np.full(n, fill, dtype=dtype)
+                return constant(n, fill, dtype)
             return np.asarray(a, dtype=dtype).reshape(n)
 
         return cls(
@@ -118,25 +126,37 @@ class SampleBatch:
             euler_deg=cat("euler_deg"),
         )  # type: ignore[arg-type]
 
-    def select(self, mask: np.ndarray) -> SampleBatch:
-        """The samples where `mask` (N,) bool is true."""
+    def select(self, rows: np.ndarray | slice) -> SampleBatch:
+        """The samples `rows` picks: a bool mask (N,), indices, or a slice (then views, no copy).
+
+        A mask that keeps every sample returns this batch itself. Otherwise the rows are found once
+        and taken from every column; a constant column (an absent item) stays a constant of the new
+        length, and a column shared by two fields (host time and time from a file) stays shared.
+        """
+        if isinstance(rows, slice):
+            return SampleBatch(**{f: _view(getattr(self, f), rows) for f in _FIELDS})  # type: ignore[arg-type]
+        idx = np.asarray(rows)
+        if idx.dtype == bool:
+            if idx.shape == (len(self),) and idx.all():
+                return self
+            idx = np.flatnonzero(idx)
+        taken: dict[tuple[Any, ...], np.ndarray] = {}
 
         def pick(a: np.ndarray | None) -> np.ndarray | None:
-            return None if a is None else a[mask]
+            if a is None:
+                return None
+            if a.ndim == 1 and a.strides == (0,) and a.size:
+                return constant(idx.size, a[0], a.dtype)
+            key = (a.__array_interface__["data"][0], a.shape, a.strides, a.dtype.str)
+            if key not in taken:
+                taken[key] = a.take(idx, axis=0)
+            return taken[key]
 
-        return SampleBatch(
-            t_s=self.t_s[mask],
-            station=self.station[mask],
-            xyz_cm=self.xyz_cm[mask],
-            frame=self.frame[mask],
-            flags=self.flags[mask],
-            distortion=self.distortion[mask],
-            stylus=self.stylus[mask],
-            sync=self.sync[mask],
-            host_t_s=self.host_t_s[mask],
-            quat_wxyz=pick(self.quat_wxyz),
-            euler_deg=pick(self.euler_deg),
-        )
+        return SampleBatch(**{f: pick(getattr(self, f)) for f in _FIELDS})  # type: ignore[arg-type]
+
+
+def _view(a: np.ndarray | None, rows: slice) -> np.ndarray | None:
+    return None if a is None else a[rows]
 
 
 @dataclass(frozen=True)
@@ -154,3 +174,6 @@ class DeviceEvent:
     message: str
     t_s: float | None = None
     data: dict[str, object] = field(default_factory=dict)
+
+
+_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(SampleBatch))

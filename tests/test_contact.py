@@ -102,3 +102,9 @@ def test_flagged_records_are_counted_before_gating() -> None:
     assert p.dropped["flagged"] == int(is_flagged.sum())
     assert p.dropped["no_contact"] == int(np.sum(~touching & ~is_flagged))
     assert len(p.map_t_s) == int(np.sum(touching & ~is_flagged))
+
+
+def test_stations_outside_the_finger_table_are_not_fingers() -> None:
+    pre = SamplePreprocessor(ExperimentConfig())
+    station = np.array([0, 1, 2, 3, 4, 16, 99, -1], dtype=np.int64)
+    assert pre._is_finger(station).tolist() == [False, True, True, True, False, False, False, False]

@@ -17,6 +17,9 @@ from mapping.errors import MappingError
 from mapping.grid import GridSpec, ProbabilisticMap, UpdateStats
 from mapping.sensor_models import MODEL_NAMES, make_model
 
+#: Samples per map update when no centroid history is kept.
+BLOCK_SAMPLES = 1 << 20
+
 
 def add_parser(subparsers: Any) -> None:
     """Register `graspmap map`."""
@@ -89,10 +92,13 @@ def build_map(
     *,
     cloud: Path | None = None,
     progress: StderrProgress | None = None,
+    history: bool = True,
 ) -> tuple[ProbabilisticMap, UpdateStats, np.ndarray, np.ndarray]:
     """The final map of (N, 3) tracker-cm finger samples, interval by interval.
 
-    Returns (map, update totals, centroid history (K, 3) workspace cm, its times (K,) s).
+    Returns (map, update totals, centroid history (K, 3) workspace cm, its times (K,) s). Without
+    `history` the samples go in large blocks and the history is empty: the map is bit-identical
+    however the samples are split, and an hour at 240 Hz has 3600 intervals of per-call overhead.
     """
     fused = None
     if cloud is not None:
@@ -103,10 +109,13 @@ def build_map(
     else:
         spec = GridSpec(origin_cm=cfg.origin_cm, side_cm=cfg.side_cm, cell_cm=cfg.cell_cm)
         pmap = ProbabilisticMap(spec, make_model(cfg.sensor_model, cfg.sigma_cm, cfg.p_hit), cfg.threshold)
-    bounds = np.append(interval_bounds(t_s, cfg.interval_s), t_s.size)
+    if history:
+        bounds = np.append(interval_bounds(t_s, cfg.interval_s), t_s.size)
+    else:
+        bounds = np.append(np.arange(0, t_s.size, BLOCK_SAMPLES), t_s.size)
     used = outside = nonfinite = 0
-    history: list[np.ndarray] = []
-    history_t: list[float] = []
+    centroids: list[np.ndarray] = []
+    centroids_t: list[float] = []
     n = t_s.size
     start = 0
     for i in range(1, bounds.size):
@@ -120,13 +129,14 @@ def build_map(
         used += st.used
         outside += st.outside
         nonfinite += st.nonfinite
-        history.append(pmap.centroid_ws_cm())
-        history_t.append(float(t_s[end - 1]))
+        if history:
+            centroids.append(pmap.centroid_ws_cm())
+            centroids_t.append(float(t_s[end - 1]))
         if progress is not None:
             progress("mapping", end / n)
         start = end
-    hist = np.array(history).reshape(-1, 3)
-    return pmap, UpdateStats(used, outside, nonfinite), hist, np.array(history_t)
+    hist = np.array(centroids).reshape(-1, 3)
+    return pmap, UpdateStats(used, outside, nonfinite), hist, np.array(centroids_t)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -165,6 +175,7 @@ def run(args: argparse.Namespace) -> int:
         prepared.map_t_s,
         cloud=args.fuse_cloud,
         progress=progress,
+        history=args.export is not None,  # only the npz holds the centroid history
     )
     progress.done()
     lines = summary_lines(

@@ -10,6 +10,8 @@ from __future__ import annotations
 import itertools
 import logging
 import math
+import mmap
+import os
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -196,11 +198,11 @@ def load_samples(path: str | Path, progress: Callable[[float], None] | None = No
     csv_path, from_session = _resolve(path)
     name = csv_path.name if not from_session else f"{csv_path.parent.name}/{csv_path.name}"
     try:
-        mm = pa.memory_map(str(csv_path), "r")
-        buf = mm.read_buffer()
+        mm = _map_file(csv_path)
     except OSError as err:
         raise RecordingError(f"cannot read {csv_path}: {err}") from err
-    data = np.frombuffer(buf, dtype=np.uint8) if buf.size else np.empty(0, np.uint8)
+    buf = pa.py_buffer(mm) if mm is not None else pa.py_buffer(b"")
+    data = np.frombuffer(mm, dtype=np.uint8) if mm is not None else np.empty(0, np.uint8)
     warnings: list[str] = []
 
     # --- header
@@ -286,6 +288,7 @@ def load_samples(path: str | Path, progress: Callable[[float], None] | None = No
             raise RecordingError(f"{name}: cannot parse ({err}), expected numeric CSV") from err
         bad_station = acc.add(table, bytes_done=b - body_start)
         del table  # arrow's pool reuses this piece's memory for the next one
+        _release_pages(mm, a, b)
         if bad_station is not None:  # a station written as a float that is not an integer
             lineno = int(_line_numbers_of_rows(data[:body_end], body_start, 2, np.array([bad_station]))[0])
             careful.check_line(_line_text(data, body_start, lineno), lineno)
@@ -330,6 +333,25 @@ def load_samples(path: str | Path, progress: Callable[[float], None] | None = No
     if progress is not None:
         progress(1.0)
     return LoadedSamples(batch=batch, rows=rows, skipped_nonfinite=skipped, warnings=warnings, path=csv_path)
+
+
+def _map_file(path: Path) -> mmap.mmap | None:
+    """The file mapped read-only (None when it is empty: a zero-length file cannot be mapped)."""
+    with open(path, "rb") as f:
+        size = os.fstat(f.fileno()).st_size
+        return mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) if size else None
+
+
+def _release_pages(mm: mmap.mmap | None, start: int, end: int) -> None:
+    """Drop the parsed bytes [start, end) from this process's memory (they stay in the page cache,
+    and come back if an error message needs them): otherwise a 700 MB file read once would stay
+    counted in the process's resident memory beside the arrays read from it."""
+    if mm is None or not hasattr(mmap, "MADV_DONTNEED"):
+        return
+    lo = start - start % mmap.PAGESIZE
+    hi = end - end % mmap.PAGESIZE
+    if hi > lo:
+        mm.madvise(mmap.MADV_DONTNEED, lo, hi - lo)
 
 
 class _FastParser:
