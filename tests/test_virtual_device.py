@@ -325,6 +325,65 @@ def test_faults_appear_in_the_stream(clock: FakeClock) -> None:
     assert Faults.parse("drop=3,gaps").describe() == "gaps=0.01,drop=3"
 
 
+def _session_bytes(poll_hz: float | None, poll_gaps_s: list[float], read_gaps_s: list[float]) -> bytes:
+    """Everything a moving, touching, faulty unit sends for 12 polls then continuous output until
+    simulated time 3 s, with the host's bytes arriving after the given wall-clock gaps."""
+    clock = FakeClock()
+    faults = Faults.parse("garbage=0.05,truncate=0.05,gaps=0.05,flags=0.05")
+    d = VirtualLiberty(
+        moving=True,
+        reference_station=4,
+        contact=True,
+        faults=faults,
+        seed=6,
+        speed=2.0,
+        banner=False,
+        poll_hz=poll_hz,
+        clock=clock,
+    )
+    d.write(b"F1\rU1\rO*,2,7,8,9,10,1\rQ0\r")
+    out = bytearray()
+    for gap in poll_gaps_s:
+        clock.t += gap
+        d.write(b"P")
+        out += drain(d)
+    d.write(b"R3\rC\r")
+    for gap in read_gaps_s:
+        clock.t += gap
+        out += drain(d)
+    clock.t = 1000.0 + 1.5  # both runs end at the same simulated time
+    out += drain(d)
+    return bytes(out)
+
+
+def test_the_sample_clock_makes_the_bytes_independent_of_when_the_host_asks() -> None:
+    rng = np.random.default_rng(0)
+    steady = _session_bytes(15.0, [1 / 30] * 12, [0.004] * 200)
+    # polls late and early, continuous output read in bursts: the same samples, byte for byte
+    jittery = _session_bytes(15.0, list(rng.uniform(0.0, 0.06, 12)), list(rng.uniform(0.0, 0.2, 3)))
+    assert steady == jittery and steady.count(b"LY") > 1000
+    # without it a poll samples the moment it arrives (a real unit): the bytes follow the host
+    assert _session_bytes(None, [1 / 30] * 12, [0.004] * 200) != _session_bytes(
+        None, list(rng.uniform(0.0, 0.06, 12)), [0.004] * 200
+    )
+
+
+def test_polls_on_the_sample_clock_are_k_over_the_rate_exactly(clock: FakeClock) -> None:
+    d = VirtualLiberty(banner=False, poll_hz=15.0, clock=clock, noise_cm=0.0, orientation_noise_deg=0.0)
+    d.write(b"F1\rU1\rO*,2,8,9,1\rQ0\r")
+    stamps = []
+    for gap in (0.3, 0.0, 0.001, 2.0, 0.05):  # whenever the polls come
+        clock.t += gap
+        d.write(b"P")
+        recs = split_binary(drain(d))
+        stamps.append(struct.unpack_from("<II", recs[0][3], 12))
+        pos = struct.unpack_from("<3f", recs[0][3], 0)
+        k = len(stamps) - 1
+        np.testing.assert_allclose(pos, d.truth_at(np.array([k / 15.0]))[1][0][0], atol=1e-4)
+    # timestamp ms (floored) and the 240 Hz frame count of poll k at k / 15 s
+    assert stamps == [(int(k * 1000 / 15 + 1e-6), 16 * k) for k in range(5)]
+
+
 def test_blocking_read_returns_when_a_cycle_is_due() -> None:
     d = VirtualLiberty(speed=1.0, banner=False)
     d.write(b"F1\rC\r")

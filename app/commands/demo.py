@@ -101,10 +101,13 @@ def run(args: argparse.Namespace) -> int:
         reference_station=cfg.reference_station,
         contact=cfg.contact is not None,
         glove_offset_cm=cfg.glove_offset_cm,
+        # the unit's sample clock: poll k answers with the sample of device time k / rate_hz however
+        # late (under load) or early the poll arrives, so a seed gives the same samples at any speed
+        poll_hz=cfg.rate_hz,
     )
     with server:
-        # the device clock runs `speed` times faster, so poll that much faster (wall clock) to
-        # sample at cfg.rate_hz in simulated time
+        # the device clock runs `speed` times faster, so poll that much faster (wall clock): the
+        # wall clock only paces the polls, the unit's sample clock sets their times
         poll_hz = cfg.rate_hz * args.speed
         if cfg.continuous_hz is None and poll_hz > MAX_POLL_HZ:
             raise ConfigError(

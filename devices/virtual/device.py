@@ -36,6 +36,7 @@ CM_PER_INCH = 2.54
 DEFAULT_ITEMS: tuple[int, ...] = (2, 4, 1)
 REBOOT_S = 10.0  # simulated seconds a soft reboot (^Y) keeps the unit busy
 MAX_OUTPUT_BYTES = 4 << 20  # the unit's output is dropped (frames lost) beyond this backlog
+_NOISE_BLOCK = 256  # cycles whose sensor noise is drawn together (one generator per block)
 ERROR_TEXT: dict[int, str] = {
     1: "Invalid Command",
     2: "Invalid Station",
@@ -136,11 +137,19 @@ class VirtualLiberty:
     """A simulated Liberty on the device side of the wire.
 
     `write(data)` feeds bytes the host sends; `read(max_bytes, timeout_s)` returns bytes the unit
-    sends. Simulated time is `(clock() - t_power_on) * speed` seconds; continuous-mode cycles are
-    produced lazily from it. Fingertips (`stations`, thumb/index/middle by default) explore
-    `object_name`; `reference_station` reports a sensor fixed to the object; `moving` turns and
-    slides the object; `contact` raises the stylus flag (item 10) and sync input (item 12) while
-    the fingers touch. Thread-safe: one lock guards the state.
+    sends. Fingertips (`stations`, thumb/index/middle by default) explore `object_name`;
+    `reference_station` reports a sensor fixed to the object; `moving` turns and slides the object;
+    `contact` raises the stylus flag (item 10) and sync input (item 12) while the fingers touch.
+    Thread-safe: one lock guards the state.
+
+    Simulated time is `(clock() - t_power_on) * speed` seconds. Continuous cycles are produced
+    lazily from it, cycle k after `Q0` at exactly k / rate. `poll_hz` gives polling a sample clock
+    too: the k-th `P` after `Q0` returns the sample of session time k / poll_hz, and `C` starts on
+    the frame after the newest sample, so no sample depends on when the host's bytes arrive (the
+    wall clock only paces delivery; the host paces its polls). Without it a `P` samples the moment
+    it arrives, as a real unit does. Sensor noise and line faults are a function of the seed and
+    the cycle's serial number, not of how cycles are batched: the same seed gives the same samples
+    at any speed.
     """
 
     def __init__(
@@ -161,10 +170,15 @@ class VirtualLiberty:
         stylus_station: int | None = None,
         faults: Faults | None = None,
         banner: bool = True,
+        poll_hz: float | None = None,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         if not (isinstance(speed, int | float) and math.isfinite(speed) and speed > 0):
             raise ConfigurationError(f"speed {speed!r}, expected a finite number > 0")
+        if poll_hz is not None and not (
+            isinstance(poll_hz, int | float) and math.isfinite(poll_hz) and 0 < poll_hz <= 240
+        ):
+            raise ConfigurationError(f"poll_hz {poll_hz!r}, expected a polling rate in (0, 240] or None")
         if not noise_cm >= 0 or not orientation_noise_deg >= 0:
             raise ConfigurationError(
                 f"noise_cm {noise_cm!r} / orientation_noise_deg {orientation_noise_deg!r}, expected >= 0"
@@ -181,6 +195,7 @@ class VirtualLiberty:
             reference_station = int(reference_station)
         self.speed = float(speed)
         self.seed = int(seed)
+        self.poll_hz = None if poll_hz is None else float(poll_hz)
         self.noise_cm = float(noise_cm)
         self.orientation_noise_deg = float(orientation_noise_deg)
         self.reference_station = reference_station
@@ -220,7 +235,8 @@ class VirtualLiberty:
         self.stats = DeviceStats()
         self._clock = clock
         self._wall0 = clock()
-        self._rng = np.random.default_rng([self.seed, 11])
+        self._serial = 0  # cycles computed since power-on: the key of each cycle's noise and faults
+        self._noise_block: tuple[int, np.ndarray] | None = None
         self._cond = threading.Condition()
         self._out = bytearray()
         self._line = bytearray()
@@ -251,13 +267,19 @@ class VirtualLiberty:
         if self.glove.stylus_station is not None:
             st = self.glove.stylus_station
             self.tip_offsets_cm[st] = self.glove.tip_offset_cm(st)
+        self._restart_session(now)
+        self._line.clear()
+        if self._banner:
+            self._out += BANNER
+
+    def _restart_session(self, now: float) -> None:
+        """Frame count, timestamp and the hand's trajectory start again at `now` (Q0, power-up)."""
         self._q0 = now
         self._frame_base = 0
         self._frame_t0 = now
         self._next_frame = 0
-        self._line.clear()
-        if self._banner:
-            self._out += BANNER
+        self._polls = 0  # polls since the restart: the sample clock's count with `poll_hz`
+        self._sample_t = now  # simulated time of the newest sample (or of the restart)
 
     def _frame_at(self, now: float) -> int:
         return self._frame_base + math.floor((now - self._frame_t0) * self.rate_hz + 1e-9)
@@ -374,11 +396,14 @@ class VirtualLiberty:
             frames = frames[lost:]
         if len(frames) == 0:
             return
+        serials = self._take_serials(len(frames))
+        self._sample_t = float(self._frame_time(frames[-1]))
         if self.faults.gap_rate > 0:
-            keep = self._rng.random(len(frames)) >= self.faults.gap_rate
+            draws = [np.random.default_rng([self.seed, 13, int(k)]).random() for k in serials]
+            keep = np.asarray(draws) >= self.faults.gap_rate
             self.stats.gap_cycles += int((~keep).sum())
-            frames = frames[keep]
-        self._emit_cycles(frames, self._frame_time(frames), ord("C"))
+            frames, serials = frames[keep], serials[keep]
+        self._emit_cycles(frames, self._frame_time(frames), ord("C"), serials)
 
     def _cycle_size_guess(self) -> int:
         """Bytes of one cycle in the current format (ASCII numbers counted at their usual width)."""
@@ -393,11 +418,37 @@ class VirtualLiberty:
         if self.echo:
             self._out += b"P\r\n"
         self.continuous = False
-        frame = max(self._frame_at(now), 0)
-        self._emit_cycles(np.array([frame]), np.array([now]), ord("P"))
+        t = now
+        if self.poll_hz is not None:
+            t = self._q0 + self._polls / self.poll_hz
+            self._polls += 1
+        self._sample_t = t
+        frame = max(self._frame_at(t), 0)
+        self._emit_cycles(np.array([frame]), np.array([t]), ord("P"), self._take_serials(1))
 
-    def _emit_cycles(self, frames: np.ndarray, t_sim: np.ndarray, command: int) -> None:
-        """Append one record per active station for each cycle (frames (F,), sim times (F,))."""
+    def _take_serials(self, n: int) -> np.ndarray:
+        """Serial numbers for the next `n` cycles the unit computes."""
+        serials = np.arange(self._serial, self._serial + n, dtype=np.int64)
+        self._serial += n
+        return serials
+
+    def _cycle_noise(self, serials: np.ndarray) -> np.ndarray:
+        """(F, 16, 6) standard normals for cycles `serials` (F,): position (3) and rotation-vector
+        (3) noise of stations 1-16. A function of the seed and the serial alone, so how cycles are
+        batched (which follows the wall clock) never changes a sample."""
+        out = np.empty((len(serials), 16, 6))
+        blocks = serials // _NOISE_BLOCK
+        for b in np.unique(blocks).tolist():
+            if self._noise_block is None or self._noise_block[0] != b:
+                rng = np.random.default_rng([self.seed, 11, b])
+                self._noise_block = (b, rng.standard_normal((_NOISE_BLOCK, 16, 6)))
+            sel = blocks == b
+            out[sel] = self._noise_block[1][serials[sel] % _NOISE_BLOCK]
+        return out
+
+    def _emit_cycles(self, frames: np.ndarray, t_sim: np.ndarray, command: int, serials: np.ndarray) -> None:
+        """Append one record per active station for each cycle (frames (F,), sim times (F,),
+        serial numbers (F,))."""
         stations = [st for st in sorted(self.active) if st in self.detected]
         if not stations:
             return
@@ -409,11 +460,12 @@ class VirtualLiberty:
         # everything numeric is computed per station for all cycles at once, then turned into
         # plain floats: the per-record loop only packs bytes
         data: dict[int, tuple[list, list, list, list]] = {}
+        noise = self._cycle_noise(serials)
         for st in stations:
             pos, rot = truth[st]
-            pos = pos + self._rng.normal(0.0, self.noise_cm, size=pos.shape)
+            pos = pos + self.noise_cm * noise[:, st - 1, :3]
             if self.orientation_noise_deg > 0:
-                rot = _small_rotations(self._rng, f_n, self.orientation_noise_deg) @ rot
+                rot = _small_rotations(math.radians(self.orientation_noise_deg) * noise[:, st - 1, 3:]) @ rot
             if self.tip_offsets_cm[st].any():
                 pos = pos + rot @ self.tip_offsets_cm[st]  # the unit reports the point at the offset
             quat = matrix_to_quat_wxyz(rot)
@@ -430,8 +482,11 @@ class VirtualLiberty:
         frames_all = (frames.astype(np.int64) & 0xFFFFFFFF).tolist()
         contact_all = contact.tolist()
         fingers = set(self.exploration.stations)
+        faulty = self.faults.flag_rate > 0 or self.faults.garbage_rate > 0 or self.faults.truncate_rate > 0
         for i in range(f_n):
             touching = bool(contact_all[i])
+            # the line faults of a cycle come from its own stream too (only built when needed)
+            rng = np.random.default_rng([self.seed, 12, int(serials[i])]) if faulty else None
             for st in stations:
                 pos, eul, quat, dircos = data[st]
                 values = _ItemValues(
@@ -445,22 +500,25 @@ class VirtualLiberty:
                     distortion=0,
                     sync=int(touching),
                 )
-                self._emit_record(st, command, values)
+                self._emit_record(st, command, values, rng)
             self.stats.cycles += 1
 
-    def _emit_record(self, station: int, command: int, v: _ItemValues) -> None:
+    def _emit_record(
+        self, station: int, command: int, v: _ItemValues, rng: np.random.Generator | None
+    ) -> None:
+        """Encode one record into the output, with the line faults `rng` draws (None: no faults)."""
         f = self.faults
         error = 0
-        if f.flag_rate > 0 and self._rng.random() < f.flag_rate:
-            error = int(self._rng.choice(np.frombuffer(_RUNTIME_FLAGS, dtype=np.uint8)))
+        if rng is not None and f.flag_rate > 0 and rng.random() < f.flag_rate:
+            error = int(rng.choice(np.frombuffer(_RUNTIME_FLAGS, dtype=np.uint8)))
             self.stats.flagged += 1
         rec = encode_record(station, command, error, self.items[station], v, self.binary)
-        if f.garbage_rate > 0 and self._rng.random() < f.garbage_rate:
-            junk = self._rng.integers(0, 256, size=int(self._rng.integers(1, 9)), dtype=np.uint8)
+        if rng is not None and f.garbage_rate > 0 and rng.random() < f.garbage_rate:
+            junk = rng.integers(0, 256, size=int(rng.integers(1, 9)), dtype=np.uint8)
             self._out += junk.tobytes()
             self.stats.garbage_bytes += len(junk)
-        if f.truncate_rate > 0 and len(rec) > 1 and self._rng.random() < f.truncate_rate:
-            rec = rec[: int(self._rng.integers(1, len(rec)))]
+        if rng is not None and f.truncate_rate > 0 and len(rec) > 1 and rng.random() < f.truncate_rate:
+            rec = rec[: int(rng.integers(1, len(rec)))]
             self.stats.truncated += 1
         self._out += rec
         self.stats.records += 1
@@ -547,8 +605,10 @@ class VirtualLiberty:
         v = self._int_arg(args, (3, 4))
         if v is None:
             return 3
-        # keep the frame counter continuous across the change of rate
-        self._frame_base = self._frame_at(now)
+        # keep the frame counter continuous across the change of rate (at the newest sample when
+        # the unit keeps a sample clock, so the new grid does not follow the command's arrival)
+        at = now if self.poll_hz is None else self._sample_t
+        self._frame_base = self._frame_at(at)
         self._frame_t0 = float(self._frame_time(self._frame_base))
         self.rate_hz = 240 if v == 4 else 120
         if self.continuous:
@@ -668,7 +728,10 @@ class VirtualLiberty:
             return 5
         if not self.continuous:
             self.continuous = True
-            self._next_frame = max(self._frame_at(now), 0) + 1
+            # with a sample clock the stream continues from the newest sample, not from the moment
+            # the command happened to arrive
+            start = now if self.poll_hz is None else self._sample_t
+            self._next_frame = max(self._frame_at(start), 0) + 1
         return 0
 
     def _h_q(self, args: list[str], now: float) -> int:
@@ -676,11 +739,7 @@ class VirtualLiberty:
             return 5
         if args and args[0] not in ("0", ""):
             return 3
-        # frame count, timestamp and the hand's trajectory all restart here
-        self._q0 = now
-        self._frame_base = 0
-        self._frame_t0 = now
-        self._next_frame = 0
+        self._restart_session(now)
         return 0
 
     def _h_b(self, args: list[str], now: float) -> int:
@@ -856,9 +915,9 @@ def encode_record(
     return "".join(parts).encode("ascii")
 
 
-def _small_rotations(rng: np.random.Generator, n: int, sigma_deg: float) -> np.ndarray:
-    """(n, 3, 3) random rotations: rotation vectors with N(0, sigma_deg) components."""
-    v = rng.normal(0.0, math.radians(sigma_deg), size=(n, 3))
+def _small_rotations(v: np.ndarray) -> np.ndarray:
+    """(n, 3, 3) rotations of rotation vectors `v` (n, 3), radians (Rodrigues' formula)."""
+    n = len(v)
     ang = np.linalg.norm(v, axis=1)
     k = v / np.where(ang > 0, ang, 1.0)[:, None]
     kx = np.zeros((n, 3, 3))

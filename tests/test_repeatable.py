@@ -1,0 +1,52 @@
+"""Simulations are experiments: `graspmap demo --seed N` writes the same samples and the same map at
+any `--speed`, and under load (the two runs of each test run at once, on each other's cores)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def start_demo(out: Path, speed: float, *flags: str) -> subprocess.Popen[str]:
+    """`graspmap demo` headless into `out/` (session directory and map.npz), as a child process."""
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    argv = [sys.executable, "-m", "app", "demo", "--seed", "7", "--seconds", "6", "--speed", str(speed)]
+    argv += [
+        "--headless",
+        "--no-progress",
+        "--record",
+        str(out / "session"),
+        "--export",
+        str(out / "map.npz"),
+    ]
+    return subprocess.Popen(
+        [*argv, *flags], cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+
+
+@pytest.mark.parametrize(
+    "flags",
+    [("--moving", "--contact"), ("--continuous", "120", "--faults", "garbage,truncate,gaps,flags")],
+    ids=["polling-moving-contact", "continuous-faults"],
+)
+def test_same_seed_same_samples_and_map_at_two_speeds(tmp_path: Path, flags: tuple[str, ...]) -> None:
+    runs = {speed: tmp_path / f"x{speed:g}" for speed in (2.0, 12.0)}
+    procs = [start_demo(out, speed, *flags) for speed, out in runs.items()]
+    for p in procs:
+        _, err = p.communicate(timeout=120)
+        assert p.returncode == 0, err
+    slow, fast = runs.values()
+    samples = (slow / "session" / "samples.csv").read_bytes()
+    assert samples == (fast / "session" / "samples.csv").read_bytes()
+    assert samples.count(b"\n") > 6 * 15 * 3  # every station, the whole 6 s
+    with np.load(slow / "map.npz") as a, np.load(fast / "map.npz") as b:
+        assert sorted(a) == sorted(b) and "probability" in a
+        for key in a:
+            np.testing.assert_array_equal(a[key], b[key], err_msg=key)
