@@ -1,17 +1,19 @@
 """`graspmap map RECORDING`: build the final map of a recorded exploration offline, print a summary
 and write the exports (npz, PLY). The same model and intervals as a live session, as fast as numpy goes.
+`graspmap map REC1 REC2 ... --table OUT.csv` maps a whole study, one row per session (app/study.py).
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from app.config import ExperimentConfig, add_tip_offset_arg, load_config, with_tip_offsets
+from app.config import ConfigError, ExperimentConfig, add_tip_offset_arg, load_config, with_tip_offsets
 from app.progress import StderrProgress
 from mapping.errors import MappingError
 from mapping.grid import GridSpec, ProbabilisticMap, UpdateStats
@@ -29,11 +31,20 @@ def add_parser(subparsers: Any) -> None:
         description="Build the probabilistic map of a recorded exploration and print a summary.",
     )
     p.add_argument(
-        "recording",
+        "recordings",
         metavar="RECORDING",
         type=Path,
-        help="samples CSV (time_s,sensor,x_cm,y_cm,z_cm,...) or a session directory",
+        nargs="+",
+        help="samples CSV (time_s,sensor,x_cm,y_cm,z_cm,...) or a session directory; with --table, "
+        "any number of them, or a directory holding sessions",
     )
+    p.add_argument(
+        "--table",
+        metavar="OUT.csv",
+        type=Path,
+        help="map every RECORDING (in parallel, on every core) and write one row per session",
+    )
+    p.add_argument("--jobs", type=int, metavar="N", help="worker processes for --table (default: every core)")
     p.add_argument(
         "--config",
         metavar="F.toml",
@@ -139,19 +150,36 @@ def build_map(
     return pmap, UpdateStats(used, outside, nonfinite), hist, np.array(centroids_t)
 
 
-def run(args: argparse.Namespace) -> int:
-    """Load, preprocess, map, summarise, export. Known failures raise (main prints one line)."""
-    from app.export import export_npz, summary_lines
+@dataclass(frozen=True)
+class MappedRecording:
+    """One recording mapped as `graspmap map` maps it (before any output is written)."""
+
+    cfg: ExperimentConfig
+    loaded: Any  # devices.io.csv.LoadedSamples
+    prepared: Any  # app.preprocess.Prepared
+    pmap: ProbabilisticMap
+    totals: UpdateStats
+    history: np.ndarray
+    history_t: np.ndarray
+    shape: Any  # mapping.shape.ShapeReport | None
+
+
+def map_recording(
+    recording: Path,
+    args: argparse.Namespace,
+    *,
+    progress: StderrProgress | None = None,
+    history: bool = False,
+) -> MappedRecording:
+    """Config (a session's own session.toml unless --config), load, preprocess, map and, unless
+    `args.no_shape`, measure one recording. Known failures raise."""
     from app.preprocess import SamplePreprocessor
     from devices.io.csv import load_samples
 
-    for out in (args.export, args.ply):
-        if out is not None and not (out.parent if str(out.parent) else Path(".")).is_dir():
-            raise MappingError(f"cannot write {out}: directory {out.parent} does not exist")
     config_path = args.config
-    if config_path is None and args.recording.is_dir():
+    if config_path is None and recording.is_dir():
         # a session directory carries the config it was recorded with (origin, fingers, ...)
-        saved = args.recording / "session.toml"
+        saved = recording / "session.toml"
         config_path = saved if saved.is_file() else None
     cfg = with_tip_offsets(
         load_config(
@@ -165,19 +193,48 @@ def run(args: argparse.Namespace) -> int:
         ),
         args.tip_offset,
     )
-    progress = StderrProgress(sys.stderr, "graspmap map", enabled=not args.no_progress)
-    loaded = load_samples(args.recording, progress=lambda f: progress("reading", f))
+    reading = None if progress is None else (lambda f: progress("reading", f))
+    loaded = load_samples(recording, progress=reading)
     prepared = SamplePreprocessor(cfg).process(loaded.batch)
-    pmap, totals, history, history_t = build_map(
+    pmap, totals, hist, hist_t = build_map(
         cfg,
         prepared.map_xyz_cm,
         prepared.map_station,
         prepared.map_t_s,
         cloud=args.fuse_cloud,
         progress=progress,
-        history=args.export is not None,  # only the npz holds the centroid history
+        history=history,
     )
+    shape = None
+    if not args.no_shape:
+        from mapping.shape import measure
+
+        shape = measure(pmap)
+    return MappedRecording(cfg, loaded, prepared, pmap, totals, hist, hist_t, shape)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Load, preprocess, map, summarise, export (or, with --table, a study). Known failures raise
+    (main prints one line)."""
+    from app.export import export_npz, summary_lines
+
+    if args.table is not None:
+        from app.study import run_study
+
+        return run_study(args)
+    if len(args.recordings) != 1:
+        raise ConfigError(
+            f"got {len(args.recordings)} recordings, expected one (add --table OUT.csv to map many)"
+        )
+    recording = args.recordings[0]
+    for out in (args.export, args.ply):
+        if out is not None and not (out.parent if str(out.parent) else Path(".")).is_dir():
+            raise MappingError(f"cannot write {out}: directory {out.parent} does not exist")
+    progress = StderrProgress(sys.stderr, "graspmap map", enabled=not args.no_progress)
+    # only the npz holds the centroid history
+    done = map_recording(recording, args, progress=progress, history=args.export is not None)
     progress.done()
+    cfg, loaded, prepared, pmap, totals = done.cfg, done.loaded, done.prepared, done.pmap, done.totals
     lines = summary_lines(
         pmap,
         samples_read=loaded.rows,
@@ -185,11 +242,8 @@ def run(args: argparse.Namespace) -> int:
         dropped=prepared.dropped,
         mapped=totals,
     )
-    shape = None
-    if not args.no_shape:
-        from mapping.shape import measure
-
-        shape = measure(pmap)
+    shape = done.shape
+    if shape is not None:
         lines += shape.summary_lines()
     others = len(loaded.batch) - len(prepared.fingers)
     if others:
@@ -201,8 +255,8 @@ def run(args: argparse.Namespace) -> int:
             samples_used=totals.used,
             shape=shape if shape is not None else False,
             extra={
-                "centroid_history_cm": history,
-                "centroid_history_t_s": history_t,
+                "centroid_history_cm": done.history,
+                "centroid_history_t_s": done.history_t,
                 "sensor_model": cfg.sensor_model,
                 "sigma_cm": cfg.sigma_cm,
             },
