@@ -7,8 +7,10 @@ reads that file back.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
+import os
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -122,6 +124,37 @@ class ExperimentConfig:
 
 
 _FIELDS = {f.name: f for f in dataclasses.fields(ExperimentConfig)}
+
+#: Where each key may stand in a config file: under its section, or at the top level (the flat
+#: form, which is also what session.toml's [config] table holds). A key under another section,
+#: an unknown section, or a key given twice is an error. Fields that are tables themselves
+#: (`[fingers]`, `[tip_offset_cm]`) are top-level tables. Add every new field here.
+SECTIONS: dict[str, tuple[str, ...]] = {
+    "map": ("side_cm", "cell_cm", "sigma_cm", "threshold", "origin_cm", "sensor_model", "p_hit"),
+    "session": ("interval_s",),
+    "device": (
+        "hemisphere",
+        "rate_hz",
+        "continuous_hz",
+        "baud",
+        "orientation",
+        "accept_flagged",
+        "reference_station",
+        "contact",
+        "glove_offset_cm",
+    ),
+    "vision": ("cloud_sigma_cm", "camera_from_tracker", "tracker_from_camera"),
+}
+#: Fields written as a table of their own.
+TABLE_FIELDS: tuple[str, ...] = ("fingers", "tip_offset_cm")
+#: The section each sectioned key belongs to.
+SECTION_OF: dict[str, str] = {key: sec for sec, keys in SECTIONS.items() for key in keys}
+
+#: sigma_cm / cloud_sigma_cm bounds: below 10 um the Gaussian underflows to nothing (and no
+#: tracker resolves it); the decay and cloud models touch (2 ceil(3 sigma / cell + 0.5) + 1)^3
+#: cells per sample, so sigma is kept within SIGMA_MAX_CELLS cells (63^3 cells per sample).
+SIGMA_MIN_CM = 1e-3
+SIGMA_MAX_CELLS = 10.0
 
 
 def _num(name: str, value: Any) -> float:
@@ -281,7 +314,14 @@ def validate(cfg: ExperimentConfig) -> ExperimentConfig:
         f"config side_cm / cell_cm is {cfg.side_cm} / {cfg.cell_cm}, expected a whole number of cells",
     )
     need(round(n) <= 2000, f"config side_cm / cell_cm gives {round(n)} cells per axis, expected <= 2000")
-    need(cfg.sigma_cm > 0, f"config sigma_cm is {cfg.sigma_cm}, expected > 0")
+    for name in ("sigma_cm", "cloud_sigma_cm"):
+        sigma, top = getattr(cfg, name), SIGMA_MAX_CELLS * cfg.cell_cm
+        need(
+            SIGMA_MIN_CM <= sigma <= top,
+            f"config {name} is {sigma:g}, expected {SIGMA_MIN_CM:g} to {top:g} cm "
+            f"({SIGMA_MAX_CELLS:g} cells of {cfg.cell_cm:g} cm)",
+        )
+    need_memory(cfg)
     need(0.5 < cfg.threshold < 1.0, f"config threshold is {cfg.threshold}, expected 0.5 < threshold < 1")
     need(0.5 < cfg.p_hit < 1.0, f"config p_hit is {cfg.p_hit}, expected 0.5 < p_hit < 1")
     need(cfg.interval_s > 0, f"config interval_s is {cfg.interval_s}, expected > 0")
@@ -315,7 +355,6 @@ def validate(cfg: ExperimentConfig) -> ExperimentConfig:
     need(
         cfg.contact in (None, "stylus", "sync"), f"config contact is {cfg.contact!r}, expected stylus or sync"
     )
-    need(cfg.cloud_sigma_cm > 0, f"config cloud_sigma_cm is {cfg.cloud_sigma_cm}, expected > 0")
     need(
         0.0 <= cfg.glove_offset_cm <= 5.0,
         f"config glove_offset_cm is {cfg.glove_offset_cm}, expected 0-5 cm",
@@ -327,18 +366,80 @@ def validate(cfg: ExperimentConfig) -> ExperimentConfig:
     return cfg
 
 
+def memory_bytes(cfg: ExperimentConfig) -> int:
+    """Bytes the map of `cfg` reserves (its export holds only the cells with evidence, so it is
+    bounded by what the map itself holds)."""
+    from mapping.grid import MAP_BYTES_PER_CELL
+
+    return int(cfg.cells_per_axis) ** 3 * MAP_BYTES_PER_CELL
+
+
+def machine_memory_bytes() -> int | None:
+    """Physical memory plus swap of this machine, or None when the OS does not say."""
+    try:
+        ram = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+    swap = 0
+    with contextlib.suppress(OSError, ValueError):
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("SwapTotal:"):
+                swap = int(line.split()[1]) * 1024
+    return int(ram) + swap
+
+
+def need_memory(cfg: ExperimentConfig, available: int | None = None) -> None:
+    """Raise ConfigError when the map of `cfg` cannot fit this machine (it would end in an
+    OSError or the OOM killer), naming the GB it would need."""
+    have = machine_memory_bytes() if available is None else available
+    want = memory_bytes(cfg)
+    if have is not None and want > have:
+        n = cfg.cells_per_axis
+        raise ConfigError(
+            f"config side_cm {cfg.side_cm:g} / cell_cm {cfg.cell_cm:g} gives {n}^3 cells: the map needs "
+            f"{want / 1e9:.1f} GB, this machine has {have / 1e9:.1f} GB; expected a coarser cell_cm or "
+            f"a smaller side_cm"
+        )
+
+
+def _flatten(values: Mapping[str, Any], source: str) -> dict[str, Any]:
+    """The keys of a config file's tables, each checked to stand where it may (see SECTIONS)."""
+    flat: dict[str, Any] = {}
+    where: dict[str, str] = {}
+
+    def put(key: str, value: Any, place: str) -> None:
+        if key in flat:
+            raise ConfigError(f"{source}: config {key} is given twice ({where[key]} and {place})")
+        flat[key], where[key] = value, place
+
+    for key, value in values.items():
+        if key in SECTIONS and isinstance(value, Mapping):
+            for k2, v2 in value.items():
+                home = SECTION_OF.get(k2)
+                if home != key:
+                    if k2 in _FIELDS:
+                        place = "the top level" if home is None else f"[{home}]"
+                        raise ConfigError(f"{source}: config [{key}] {k2}: {k2} belongs in {place}")
+                    raise ConfigError(
+                        f"{source}: unknown config key {k2!r} in [{key}]; known: {', '.join(SECTIONS[key])}"
+                    )
+                put(k2, v2, f"[{key}]")
+        elif key in _FIELDS:
+            put(key, value, "the top level" if key not in TABLE_FIELDS else f"[{key}]")
+        elif isinstance(value, Mapping):
+            known = ", ".join(f"[{k}]" for k in (*SECTIONS, *TABLE_FIELDS))
+            raise ConfigError(f"{source}: unknown config section [{key}]; known sections: {known}")
+        else:
+            put(key, value, "the top level")  # an unknown key: _coerce names it
+    return flat
+
+
 def config_from_mapping(
     values: Mapping[str, Any], base: ExperimentConfig | None = None, source: str = "config"
 ) -> ExperimentConfig:
-    """Apply `values` (TOML tables flattened or not) over `base`; unknown keys are errors."""
-    flat: dict[str, Any] = {}
-    for key, value in values.items():
-        # sections are only for readability: [map], [session], [device] ... flatten them
-        if isinstance(value, Mapping) and key not in _FIELDS:
-            for k2, v2 in value.items():
-                flat[k2] = v2
-        else:
-            flat[key] = value
+    """Apply `values` (TOML tables, or flat keys) over `base`; unknown keys or sections, keys in the
+    wrong section and keys given twice are errors."""
+    flat = _flatten(values, source)
     changes: dict[str, Any] = {}
     for key, value in flat.items():
         try:
@@ -366,6 +467,13 @@ def load_config(
             data = tomllib.loads(p.read_text(encoding="utf-8"))
         except FileNotFoundError:
             raise ConfigError(f"config file {p} does not exist") from None
+        except IsADirectoryError:
+            raise ConfigError(f"config file {p} is a directory, expected a TOML file") from None
+        except UnicodeDecodeError as err:
+            raise ConfigError(
+                f"config file {p} is not UTF-8 text (byte 0x{err.object[err.start]:02x} at offset "
+                f"{err.start}), expected a TOML file"
+            ) from None
         except tomllib.TOMLDecodeError as err:
             raise ConfigError(f"config file {p} is not valid TOML: {err}") from None
         if "config" in data and isinstance(data["config"], Mapping):

@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
-from mapping.grid import ProbabilisticMap, UpdateStats
+from mapping.grid import ProbabilisticMap, UpdateStats, probability_from_q
 from mapping.pointcloud import atomic_write_bytes
 
 if TYPE_CHECKING:
@@ -85,11 +85,13 @@ def export_arrays(
 
     spec = pmap.spec
     thr = pmap.threshold if threshold is None else float(threshold)
-    prob = pmap.probability()
     centroid = pmap.centroid_ws_cm()
-    radius, theta, phi = spherical.shell_radius(prob, spec, centroid, thr)
+    # nothing here is grid-sized: the export costs what the cells with evidence cost
+    radius, theta, phi = spherical.shell_radius_of_map(pmap, centroid, thr)
+    touched = pmap.touched_flat()
     arrays: dict[str, np.ndarray] = {
-        "probability": prob,
+        "evidence_ijk": spec.unravel(touched).astype(np.int32),
+        "evidence_probability": probability_from_q(pmap.logodds_q.reshape(-1)[touched]),
         "origin_cm": spec.origin,
         "cell_cm": np.float64(spec.cell_cm),
         "side_cm": np.float64(spec.side_cm),
@@ -108,6 +110,16 @@ def export_arrays(
     return arrays
 
 
+def probability_grid(export: Mapping[str, np.ndarray]) -> np.ndarray:
+    """The dense (n, n, n) float64 probability of a loaded export (`np.load(path)`): the prior 0.5
+    everywhere, `evidence_probability` at `evidence_ijk`. n^3 * 8 bytes: for small grids."""
+    n = round(float(export["side_cm"]) / float(export["cell_cm"]))
+    prob = np.full((n, n, n), 0.5)
+    ijk = np.asarray(export["evidence_ijk"], dtype=np.int64).reshape(-1, 3)
+    prob[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = np.asarray(export["evidence_probability"], dtype=np.float64)
+    return prob
+
+
 def export_npz(
     path: str | Path,
     pmap: ProbabilisticMap,
@@ -120,8 +132,10 @@ def export_npz(
 ) -> Path:
     """Write the map to `path` (.npz) atomically and return the path.
 
-    Arrays: probability (n, n, n) float64 ([i, j, k] = the cell centred at origin + (i+0.5, j+0.5,
-    k+0.5) * cell, tracker frame), origin_cm (3,), cell_cm (), side_cm (), threshold (),
+    Arrays: evidence_ijk (K, 3) int32 and evidence_probability (K,) float64, the cells that hold
+    evidence (every other cell is at the prior 0.5; [i, j, k] = the cell centred at origin +
+    (i+0.5, j+0.5, k+0.5) * cell, tracker frame; `probability_grid` rebuilds the dense grid),
+    origin_cm (3,), cell_cm (), side_cm (), threshold (),
     centroid_cm (3,) workspace frame (NaN when nothing is occupied), samples_used (),
     occupied_count (), occupied_ijk (M, 3), shell_radius_cm (n_theta, n_phi), theta (n_theta,),
     phi (n_phi,) (conventions in mapping.spherical); the shape fields of

@@ -460,13 +460,8 @@ class Session:
             from mapping import spherical
         except ImportError:  # pragma: no cover - mapping.spherical not built yet
             return None, None
-        radius, theta, phi = spherical.shell_radius(
-            self.map.probability(),
-            self.spec,
-            centroid_ws_cm,
-            threshold=self.cfg.threshold,
-            n_theta=SHELL_N_THETA,
-            n_phi=SHELL_N_PHI,
+        radius, theta, phi = spherical.shell_radius_of_map(
+            self.map, centroid_ws_cm, threshold=self.cfg.threshold, n_theta=SHELL_N_THETA, n_phi=SHELL_N_PHI
         )
         verts, tris = spherical.shell_mesh(radius, theta, phi)
         return verts, tris

@@ -28,6 +28,11 @@ CHUNK: int = 1 << 13
 SMALL: int = 2048
 
 
+#: Bytes a ProbabilisticMap reserves per cell (int64 log-odds, bool touched, int32 position in
+#: the occupied set); pages are mapped when touched, but the whole range must be reservable.
+MAP_BYTES_PER_CELL: int = 8 + 1 + 4
+
+
 def lazy_zeros(size: int, dtype: type | np.dtype) -> np.ndarray:
     """A (size,) zero array whose pages are mapped on first touch, in 4 kB pages.
 
@@ -471,6 +476,13 @@ class ProbabilisticMap:
     def logodds(self) -> np.ndarray:
         """(n, n, n) float64 log-odds in nats."""
         return self._lq.reshape(self.spec.shape) / float(LOGODDS_SCALE)
+
+    def touched_flat(self) -> np.ndarray:
+        """(K,) int64 flat indices of the cells that hold evidence (touched by an update), ascending.
+
+        One pass over the touched flags (1 byte per cell, untouched pages read as zeros).
+        """
+        return np.flatnonzero(self._touched).astype(np.int64, copy=False)
 
     def probability(self) -> np.ndarray:
         """(n, n, n) float64 occupancy probability; index [i, j, k] as in GridSpec."""

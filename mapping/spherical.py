@@ -17,7 +17,7 @@ import numpy as np
 from scipy.ndimage import map_coordinates
 
 from mapping.errors import MappingError
-from mapping.grid import GridSpec
+from mapping.grid import GridSpec, ProbabilisticMap, probability_from_q
 
 DEFAULT_N_THETA = 36  # 5 degree steps
 DEFAULT_N_PHI = 72
@@ -73,6 +73,51 @@ def spherical_grid(
     c = np.asarray(centroid_ws_cm, dtype=np.float64).reshape(3)
     if not np.isfinite(c).all():
         raise MappingError(f"centroid is {c.tolist()}, expected finite numbers")
+    r, theta, phi, coords = _sample_coords(spec, c, n_r, n_theta, n_phi)
+    n_r = r.size
+    values = map_coordinates(prob, coords, order=order, mode="constant", cval=0.5, prefilter=False)
+    return SphericalGrid(values.reshape(n_r, n_theta, n_phi), r, theta, phi, c)
+
+
+def spherical_grid_of_map(
+    pmap: ProbabilisticMap,
+    centroid_ws_cm: np.ndarray,
+    n_r: int | None = None,
+    n_theta: int = DEFAULT_N_THETA,
+    n_phi: int = DEFAULT_N_PHI,
+) -> SphericalGrid:
+    """`spherical_grid(pmap.probability(), ...)` with order 0, without the dense probability grid.
+
+    Each point looks up its nearest cell's log-odds (the rounding map_coordinates uses for order 0:
+    floor(coordinate + 0.5), cval outside the cell centres' span), so the values are the same bits
+    while memory follows the points, a few radii at a time, not the grid (a 1000^3 grid has 8 GB of
+    float64 probability).
+    """
+    spec = pmap.spec
+    c = np.asarray(centroid_ws_cm, dtype=np.float64).reshape(3)
+    if not np.isfinite(c).all():
+        raise MappingError(f"centroid is {c.tolist()}, expected finite numbers")
+    r, theta, phi = _radii_and_angles(spec, c, n_r, n_theta, n_phi)
+    d = directions(theta, phi).reshape(-1, 3)  # (T*P, 3)
+    lq = pmap.logodds_q.reshape(-1)
+    values = np.full((r.size, d.shape[0]), 0.5)
+    step = max(1, (1 << 18) // d.shape[0])  # radii per chunk: ~256 k points
+    for r0 in range(0, r.size, step):
+        rr = r[r0 : r0 + step]
+        # cell centre i sits at index coordinate i: coordinate = p / cell - 0.5
+        coords = (c + rr[:, None, None] * d[None]) / spec.cell_cm - 0.5  # (r, T*P, 3)
+        inside = ((coords >= 0.0) & (coords <= spec.n - 1.0)).all(axis=-1)
+        idx = np.floor(coords[inside] + 0.5).astype(np.int64)
+        flat = (idx[:, 0] * spec.n + idx[:, 1]) * spec.n + idx[:, 2]
+        values[r0 : r0 + step][inside] = probability_from_q(lq[flat])
+    return SphericalGrid(values.reshape(r.size, theta.size, phi.size), r, theta, phi, c)
+
+
+def _radii_and_angles(
+    spec: GridSpec, c: np.ndarray, n_r: int | None, n_theta: int, n_phi: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(r (R,), theta, phi) of the spherical sample points: half-cell radius steps out to the
+    farthest workspace corner unless `n_r` is given."""
     corners = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)]) * spec.side_cm
     r_max = float(np.linalg.norm(corners - c, axis=1).max())
     dr = spec.cell_cm / 2.0
@@ -80,14 +125,37 @@ def spherical_grid(
         n_r = math.ceil(r_max / dr) + 1
     if n_r < 2:
         raise MappingError(f"spherical grid n_r is {n_r}, expected >= 2")
-    r = np.arange(n_r, dtype=np.float64) * dr
     theta, phi = angles(n_theta, n_phi)
+    return np.arange(n_r, dtype=np.float64) * dr, theta, phi
+
+
+def _sample_coords(
+    spec: GridSpec, c: np.ndarray, n_r: int | None, n_theta: int, n_phi: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(r (R,), theta, phi, index coordinates (3, R*T*P)) of the spherical sample points."""
+    r, theta, phi = _radii_and_angles(spec, c, n_r, n_theta, n_phi)
     d = directions(theta, phi)  # (T, P, 3)
     pts = c + r[:, None, None, None] * d[None]  # (R, T, P, 3) workspace cm
     # cell centre i sits at index coordinate i: coordinate = p / cell - 0.5
     coords = (pts.reshape(-1, 3).T / spec.cell_cm) - 0.5
-    values = map_coordinates(prob, coords, order=order, mode="constant", cval=0.5, prefilter=False)
-    return SphericalGrid(values.reshape(n_r, n_theta, n_phi), r, theta, phi, c)
+    return r, theta, phi, coords
+
+
+def shell_radius_of_map(
+    pmap: ProbabilisticMap,
+    centroid_ws_cm: np.ndarray,
+    threshold: float | None = None,
+    n_theta: int = DEFAULT_N_THETA,
+    n_phi: int = DEFAULT_N_PHI,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`shell_radius(pmap.probability(), pmap.spec, ...)` (order 0) without a dense grid."""
+    c = np.asarray(centroid_ws_cm, dtype=np.float64).reshape(3)
+    theta, phi = angles(n_theta, n_phi)
+    if not np.isfinite(c).all():
+        return np.full((n_theta, n_phi), np.nan), theta, phi
+    thr = pmap.threshold if threshold is None else float(threshold)
+    grid = spherical_grid_of_map(pmap, c, None, n_theta, n_phi)
+    return shell_from_grid(grid, thr), grid.theta, grid.phi
 
 
 def shell_from_grid(grid: SphericalGrid, threshold: float) -> np.ndarray:

@@ -228,8 +228,8 @@ def test_live_session_replayed_at_max_speed_is_bit_identical(live_session: tuple
     assert p.returncode == 0, p.stderr
     live, replay = np.load(tmp / "live.npz"), np.load(tmp / "replay.npz")
     assert live["occupied_count"] > 0
-    assert np.array_equal(live["probability"], replay["probability"])
-    assert live["probability"].tobytes() == replay["probability"].tobytes()
+    for name in ("evidence_ijk", "evidence_probability"):
+        assert live[name].tobytes() == replay[name].tobytes()
     assert int(live["samples_used"]) == int(replay["samples_used"])
 
 

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from app.cli import main
+from app.export import probability_grid
 from mapping.grid import GridSpec, ProbabilisticMap
 from mapping.pointcloud import read_cloud
 from mapping.sensor_models import PaperModel
@@ -62,7 +63,8 @@ def test_map_end_to_end_with_exports(tmp_path: Path, capsys: pytest.CaptureFixtu
 
     with np.load(out_npz) as z:
         assert set(z.files) >= {
-            "probability",
+            "evidence_ijk",
+            "evidence_probability",
             "origin_cm",
             "cell_cm",
             "threshold",
@@ -74,8 +76,8 @@ def test_map_end_to_end_with_exports(tmp_path: Path, capsys: pytest.CaptureFixtu
             "phi",
             "centroid_history_cm",
         }
-        assert z["probability"].shape == (70, 70, 70)
-        np.testing.assert_allclose(z["probability"], direct.probability())
+        assert probability_grid(z).shape == (70, 70, 70)
+        np.testing.assert_allclose(probability_grid(z), direct.probability())
         np.testing.assert_allclose(z["origin_cm"], ORIGIN)
         assert float(z["cell_cm"]) == 0.5 and float(z["threshold"]) == 0.7
         assert int(z["samples_used"]) == 6000
@@ -88,7 +90,7 @@ def test_map_end_to_end_with_exports(tmp_path: Path, capsys: pytest.CaptureFixtu
         assert hist.shape[1] == 3 and hist.shape[0] == pytest.approx(6000 / 240, abs=2)
         np.testing.assert_allclose(hist[-1], direct.centroid_ws_cm())
         # index convention: [i, j, k] is the cell centred at origin + (i + 0.5, ...) * cell
-        p = z["probability"]
+        p = probability_grid(z)
         i, j, k = np.unravel_index(np.argmax(p), p.shape)
         centre_tracker = ORIGIN + (np.array([i, j, k]) + 0.5) * 0.5
         assert np.linalg.norm(xyz - centre_tracker, axis=1).min() < 0.45
@@ -137,7 +139,7 @@ def test_flags_override_config_file(tmp_path: Path, capsys: pytest.CaptureFixtur
     )
     assert "model hit, cell 1 cm" in capsys.readouterr().out
     with np.load(out) as z:
-        assert z["probability"].shape == (35, 35, 35)
+        assert probability_grid(z).shape == (35, 35, 35)
         assert float(z["threshold"]) == 0.8
         np.testing.assert_allclose(z["origin_cm"], [10.0, -20.0, -35.0])
 
@@ -290,7 +292,7 @@ def test_session_directory_uses_its_saved_config(tmp_path: Path, capsys: pytest.
     assert "samples read: 902" in capsys.readouterr().out
     with np.load(out) as z:
         np.testing.assert_allclose(z["origin_cm"], [10.0, -20.0, -35.0])
-        assert z["probability"].shape == (35, 35, 35)
+        assert probability_grid(z).shape == (35, 35, 35)
     # flags still win over the saved config
     assert (
         main(["map", str(session), "--origin", "12.5,-17.5,-33", "--export", str(out), "--no-progress"]) == 0
@@ -306,4 +308,4 @@ def test_no_shape_skips_the_fit(tmp_path: Path, capsys: pytest.CaptureFixture[st
     assert main(["map", str(csv), "--export", str(out), "--no-progress", "--no-shape"]) == 0
     assert "shape:" not in capsys.readouterr().out
     with np.load(out) as z:
-        assert "probability" in z.files and "extent_cm" not in z.files
+        assert "evidence_probability" in z.files and "extent_cm" not in z.files
