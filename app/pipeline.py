@@ -6,6 +6,7 @@ or a crash in either thread, and always saves (recording closed, last update, .r
 
 from __future__ import annotations
 
+import importlib
 import logging
 import math
 import queue
@@ -88,6 +89,10 @@ class SessionResult:
     session_dir: Path | None = None
     shape: ShapeReport | None = None  # mapping.shape.measure of the final map (workspace frame)
     sources: dict[str, int] = field(default_factory=dict)  # occupied cells per fusion source
+    # how far the mapping loop fell behind the samples: at each update, host seconds since the
+    # newest sample drained so far arrived (a loop that keeps up stays well under an interval)
+    lag_s_max: float = 0.0
+    update_s_max: float = 0.0  # the longest map update with its streaming, wall seconds
 
 
 class Session:
@@ -200,6 +205,7 @@ class Session:
         #: (t_s (N,), xyz (N, 3), station (N,)) of mapped samples waiting for their update
         self._pending: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         self._k = 1  # index of the next interval boundary, at k * interval_s
+        self._host_last = -math.inf  # host arrival time (monotonic s) of the newest sample drained
         self._t_last = 0.0  # newest device time taken into the session
         self._t_seen = 0.0  # newest device time received (may pass --seconds)
         self._acq: Any = None
@@ -208,6 +214,12 @@ class Session:
     def run(self) -> SessionResult:
         """Acquire, map and stream until the session ends; always finalises (see module doc)."""
         from devices.acquisition import AcquisitionThread
+
+        # what the loop will import on first use (scipy, about a second on a busy machine), imported
+        # before the samples flow: imported mid-session, it would stall an update by that long
+        if self.shell and self.streamer.enabled:
+            importlib.import_module("mapping.spherical")
+        importlib.import_module("mapping.shape")  # the shape at the end, and every shape_period_s
 
         res = self.result
         t0 = time.monotonic()
@@ -283,6 +295,7 @@ class Session:
                 return
         res.samples_received += len(batch)
         self._t_last = max(self._t_last, float(np.max(batch.t_s)))
+        self._host_last = max(self._host_last, float(np.max(batch.host_t_s)))
         prep = self.pre.process(batch)
         res.finger_samples += len(prep.fingers)
         self.streamer.log_samples(prep.fingers, prep.contact_xyz_cm)
@@ -346,7 +359,11 @@ class Session:
                     )
                     self._k = k_first
             boundary = self._k * self.interval_s
+            started = time.monotonic()
+            if math.isfinite(self._host_last):
+                self.result.lag_s_max = max(self.result.lag_s_max, started - self._host_last)
             self._update(before_s=boundary, t_s=boundary)
+            self.result.update_s_max = max(self.result.update_s_max, time.monotonic() - started)
             self._k += 1
 
     def _update(self, before_s: float | None, t_s: float, final: bool = False) -> None:

@@ -142,7 +142,7 @@ class RerunStreamer:
     with `rr.ViewCoordinates.FRD` (right-handed, the viewer puts -Z up). The `object` subtree uses the
     same axes with the origin at the centroid.
     Finger samples are buffered and sent with `send_columns` in chunks of at least `flush_s` wall
-    seconds (or `flush_rows` rows), so the file is not made of tiny chunks.
+    seconds (or `flush_rows` rows per finger), so the file is not made of tiny chunks.
     Time is per thread in Rerun: call every method from one thread (the mapping loop).
     """
 
@@ -151,7 +151,7 @@ class RerunStreamer:
         cfg: ExperimentConfig,
         rec: rr.RecordingStream | None,
         *,
-        flush_s: float = 0.5,
+        flush_s: float = 1.0,
         flush_rows: int = 1024,
     ) -> None:
         self.cfg = cfg
@@ -232,7 +232,9 @@ class RerunStreamer:
                 at = SampleBatch.from_arrays(fingers.t_s[mine], fingers.station[mine], contact_xyz_cm[mine])
                 self._contact_buf.setdefault(int(st), []).append(at)
         self._buf_rows += len(fingers)
-        if self._buf_rows >= self.flush_rows or time.monotonic() - self._buf_since >= self.flush_s:
+        # flush_rows counts per finger: 16 stations at 240 Hz must not make 16 tiny chunks at a time
+        full = self._buf_rows >= self.flush_rows * max(1, len(self._names))
+        if full or time.monotonic() - self._buf_since >= self.flush_s:
             self.flush_samples()
 
     def flush_samples(self) -> None:

@@ -467,3 +467,33 @@ def test_replays_honour_the_recorded_reference_station(moving_pair: Path) -> Non
     ch_raw, gap_raw = _chamfer_and_gap(np.load(tmp / "fixed.npz"), np.load(tmp / "raw.npz"))
     print(f"uncorrected (decay): Chamfer {ch_raw:.3f} cm, centroid gap {gap_raw:.3f} cm")
     assert ch_raw > 2 * cell  # the check can fail: without the reference station it does
+
+
+def test_demo_at_16_stations_continuous_240_hz_keeps_up(tmp_path: Path) -> None:
+    fingers = "\n".join(f'{st} = "f{st}"' for st in range(1, 17))
+    (tmp_path / "16.toml").write_text(f"[fingers]\n{fingers}\n")
+    rrd = tmp_path / "out.rrd"
+    p = graspmap(
+        "demo",
+        "--config",
+        str(tmp_path / "16.toml"),
+        "--continuous",
+        "240",
+        "--seconds",
+        "4",
+        "--save",
+        str(rrd),
+        "--record",
+        str(tmp_path / "session"),
+        "--no-progress",
+        cwd=tmp_path,
+    )
+    assert p.returncode == 0, p.stderr
+    assert "16 sensors detected" in p.stdout and "queue_full" not in p.stdout
+    assert _summary_int(p.stdout, "samples") == 16 * 240 * 4  # every record of every station
+    lag_ms = int(re.search(r"at most (\d+) ms behind the newest sample", p.stdout).group(1))  # type: ignore[union-attr]
+    assert lag_ms < 1000  # under an update interval: the mapping loop keeps up
+    # finger samples go in chunks per finger of half a second or more, not a 16th of a flush each
+    f1 = [ch for ch in _read(rrd)["/world/fingers/f16"] if not ch.is_static]
+    assert sum(ch.num_rows for ch in f1) == 240 * 4
+    assert sum(ch.num_rows for ch in f1) / len(f1) >= 100

@@ -172,7 +172,9 @@ def format_summary(name: str, res: SessionResult, cfg: ExperimentConfig, rrd: Pa
         f"  samples: {res.samples_received} received, {res.finger_samples} from fingers, "
         f"{res.samples_used} mapped, {res.samples_outside} outside the workspace"
         + (f", dropped {res.dropped}" if res.dropped else ""),
-        f"  updates: {res.updates} (every {cfg.interval_s:g} s)",
+        f"  updates: {res.updates} (every {cfg.interval_s:g} s); mapping loop at most "
+        f"{1000 * res.lag_s_max:.0f} ms behind the newest sample, longest update "
+        f"{1000 * res.update_s_max:.0f} ms",
         f"  occupied cells: {res.occupied_count} (P >= {cfg.threshold:g}, model {cfg.sensor_model}"
         + (", fused" if res.sources else "")
         + ")",

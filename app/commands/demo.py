@@ -101,6 +101,7 @@ def run(args: argparse.Namespace) -> int:
         reference_station=cfg.reference_station,
         contact=cfg.contact is not None,
         glove_offset_cm=cfg.glove_offset_cm,
+        stations=tuple(sorted(cfg.fingers)),  # a fingertip per configured finger, up to 16
         # the unit's sample clock: poll k answers with the sample of device time k / rate_hz however
         # late (under load) or early the poll arrives, so a seed gives the same samples at any speed
         poll_hz=cfg.rate_hz,
