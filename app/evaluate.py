@@ -124,8 +124,13 @@ def build_map(case: Case, cfg: ExperimentConfig, rate_hz: float = 15.0) -> tuple
 def run_case(case: Case, cfg: ExperimentConfig | None = None, rate_hz: float = 15.0) -> CaseResult:
     """Explore, map, measure and score one case (tracker frame throughout)."""
     cfg = cfg or ExperimentConfig()
-    obj = get_object(case.obj)
     pmap, n = build_map(case, cfg, rate_hz)
+    return score_map(case, pmap, n)
+
+
+def score_map(case: Case, pmap: ProbabilisticMap, n: int) -> CaseResult:
+    """Measure and score a map of `case.obj` built from `n` samples (tracker frame throughout)."""
+    obj = get_object(case.obj)
     report: ShapeReport = measure(pmap)
     origin = pmap.spec.origin
     cells = pmap.occupied_centres_ws_cm() + origin

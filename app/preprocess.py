@@ -108,7 +108,7 @@ class SamplePreprocessor:
             if (off := cfg.tip_offset(st)) is not None
         }
         if self._offsets:
-            log.info(
+            log.debug(
                 "tip offsets (sensor frame cm): %s",
                 ", ".join(f"station {st} {off.tolist()}" for st, off in self._offsets.items()),
             )

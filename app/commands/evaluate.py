@@ -78,6 +78,16 @@ def add_parser(subparsers: Any) -> None:
         action="store_true",
         help="also sweep exploration time (15-180 s), noise (0.1-0.5 cm), cell (0.25-1 cm)",
     )
+    p.add_argument(
+        "--glove",
+        type=float,
+        nargs="?",
+        const=1.0,
+        metavar="CM",
+        help="instead: the glove case, coils CM from the pads (default 1): maps with the true tip "
+        "offsets, with offsets from a simulated pivot calibration and with none, against the coils "
+        "on the surface; and a table of pivot offset error against noise and rocking range",
+    )
     p.add_argument("--json", action="store_true", help="print JSON instead of tables")
     p.add_argument("--no-progress", action="store_true", help="no progress on stderr")
     p.set_defaults(run=run)
@@ -95,6 +105,8 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--noise-cm is {args.noise_cm}, expected >= 0")
     cfg = load_config(args.config, {"cell_cm": args.cell_cm})
     progress = StderrProgress(sys.stderr, "graspmap evaluate", enabled=not args.no_progress)
+    if args.glove is not None:
+        return run_glove_case(args, objects, models, cfg, progress)
     cases = default_cases(objects, models, args.seconds, args.seeds, args.noise_cm, cfg.cell_cm)
     sweeps = sweep_cases(objects, models, args.seeds) if args.sweep else {}
     total = len(cases) + sum(len(c) for c in sweeps.values())
@@ -144,4 +156,81 @@ def run(args: argparse.Namespace) -> int:
         )
         print()
         print(format_sweep(summary, factor))
+    return 0
+
+
+def run_glove_case(
+    args: argparse.Namespace, objects: list[str], models: list[str], cfg: Any, progress: StderrProgress
+) -> int:
+    """`evaluate --glove`: the glove table and the pivot table (or JSON) on stdout."""
+    from app.evaluate_glove import (
+        GLOVE_MODELS,
+        PIVOT_HZ,
+        PIVOT_NOISE_CM,
+        PIVOT_ROCKING_DEG,
+        PIVOT_SECONDS,
+        format_glove,
+        format_pivot_sweep,
+        pivot_sweep,
+        run_glove,
+        summarize_glove,
+    )
+
+    if not 0.0 < args.glove <= 5.0:
+        raise ConfigError(f"--glove is {args.glove}, expected 0 < CM <= 5")
+    # decay first: its sizes do not jump by a cell when every sample moves by a fraction of a mm,
+    # so it shows what the offsets do; paper is the seed's
+    chosen = models if args.models is not None else list(GLOVE_MODELS)
+    results = []
+    for model in chosen:
+        for seed in range(args.seeds):
+            results += run_glove(
+                objects,
+                model=model,
+                seconds=args.seconds,
+                seed=seed,
+                noise_cm=args.noise_cm,
+                glove_cm=args.glove,
+                cfg=cfg,
+                progress=progress,
+            )
+    sweep = pivot_sweep(glove_cm=args.glove)
+    progress.done()
+    if args.json:
+        doc = {
+            "settings": {
+                "objects": objects,
+                "models": chosen,
+                "seconds": args.seconds,
+                "seeds": args.seeds,
+                "noise_cm": args.noise_cm,
+                "glove_cm": args.glove,
+                "pivot": {
+                    "seconds": PIVOT_SECONDS,
+                    "rate_hz": PIVOT_HZ,
+                    "rocking_deg": PIVOT_ROCKING_DEG,
+                    "noise_cm": PIVOT_NOISE_CM,
+                },
+            },
+            "glove": summarize_glove(results),
+            "pivot_sweep": sweep,
+        }
+        print(json.dumps(doc, indent=2, allow_nan=True))
+        return 0
+    print(
+        f"glove: coils {args.glove:g} cm from the pads; {len(objects)} objects, models "
+        f"{', '.join(chosen)}, "
+        f"{args.seeds} seed(s), {args.seconds:g} s at 15 Hz, noise {args.noise_cm:g} cm; pivots "
+        f"{PIVOT_SECONDS:g} s at {PIVOT_HZ:g} Hz, {PIVOT_ROCKING_DEG:g} deg rocking, noise "
+        f"{PIVOT_NOISE_CM:g} cm. Gaps are to the surface case (coils on the pads, same noise)."
+    )
+    print()
+    print(format_glove(results))
+    print()
+    print(
+        f"pivot offset error (|found - true|, mm, mean / worst of 5 seeds), {PIVOT_SECONDS:g} s at "
+        f"{PIVOT_HZ:g} Hz; refused = the checks of `graspmap calibrate pivot` turn it down"
+    )
+    print()
+    print(format_pivot_sweep(sweep))
     return 0
