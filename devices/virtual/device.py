@@ -470,8 +470,9 @@ class VirtualLiberty:
                 pos = pos + rot @ self.tip_offsets_cm[st]  # the unit reports the point at the offset
             quat = matrix_to_quat_wxyz(rot)
             if st in self._flips_quat:
-                # real units send q and -q alike: a gloved station's stream alternates
-                quat = quat * np.where(frames % 2 == 1, -1.0, 1.0)[:, None]
+                # real units send q and -q alike: a gloved station's stream alternates, cycle by
+                # cycle (the serial number, not the frame: polling at 15 Hz only sees even frames)
+                quat = quat * np.where(np.asarray(serials) % 2 == 1, -1.0, 1.0)[:, None]
             data[st] = (
                 (pos * scale).tolist(),
                 matrix_to_euler_deg(rot).tolist(),
