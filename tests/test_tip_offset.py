@@ -213,3 +213,15 @@ def test_rerun_shows_coil_contact_and_the_segment_between(gloved_session: Path) 
     assert np.diff(np.sort(t)).min() >= 1.0 / 30.0 - 1e-6  # rate-limited
     # coil to contact is the 1 cm offset, rotated: its length is the offset's
     assert np.allclose(np.linalg.norm(seg[:, 1] - seg[:, 0], axis=1), 1.0, atol=1e-4)
+
+
+def test_replay_uses_the_recorded_offsets_unless_told_otherwise(gloved_session: Path, tmp_path: Path) -> None:
+    mapped, replayed, told = tmp_path / "map.npz", tmp_path / "replay.npz", tmp_path / "told.npz"
+    assert main(["map", str(gloved_session), "--export", str(mapped), "--no-progress", "--no-shape"]) == 0
+    base = ["replay", str(gloved_session), "--speed", "max", "--headless", "--no-progress"]
+    assert main([*base, "--export", str(replayed)]) == 0
+    with np.load(mapped) as a, np.load(replayed) as b:
+        np.testing.assert_array_equal(a["occupied_ijk"], b["occupied_ijk"])  # the recorded offsets
+    assert main([*base, "--tip-offset", "2:0,0,0", "--export", str(told)]) == 0
+    with np.load(mapped) as a, np.load(told) as c:
+        assert not np.array_equal(a["occupied_ijk"], c["occupied_ijk"])  # station 2 maps its coil now
