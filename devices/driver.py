@@ -6,6 +6,7 @@ or continuously and hands out `SampleBatch`es per the source read contract (docs
 
 from __future__ import annotations
 
+import itertools
 import logging
 import math
 import threading
@@ -20,6 +21,7 @@ import serial
 
 from devices.errors import ConfigurationError, DeviceError, LinkError
 from devices.protocol import (
+    FRAME_TAGS,
     POLL,
     WHOAMI,
     Banner,
@@ -28,10 +30,14 @@ from devices.protocol import (
     Reply,
     StationMap,
     TextLine,
+    Vec3,
+    WhoAmI,
     describe_error,
     encode_command,
     is_liberty_identity,
     parse_station_map,
+    parse_tip_offset,
+    parse_whoami,
     record_size,
 )
 from devices.samples import DeviceEvent, SampleBatch
@@ -43,6 +49,11 @@ NO_BAUD_SCHEMES = frozenset({"socket", "loop", "virtual"})
 CONTINUOUS_RATES = {120: 3, 240: 4}  # R3 / R4
 DEFAULT_UPDATE_HZ = 240.0  # the unit's rate after power-up (frame count step in polled mode)
 STAR_REPLY_WAIT_S = 0.15  # how long to wait for a unit to reject `*` as a station
+SKIPPED_REPORT_S = 1.0  # skipped bytes are reported at most this often
+DIAGNOSE_S = 2.0  # nearly all bytes skipped for this long while records are expected: say why
+DIAGNOSE_SKIPPED = 0.9  # "nearly all": this fraction of the bytes read
+RAW_TAIL = 512  # bytes kept for the diagnosis of a stream that decodes to nothing
+TIP_OFFSET_ZERO_CM = 1e-4  # a tip offset this small is a plain sensor's 0, 0, 0 (float32 of cm)
 _U32 = 1 << 32
 
 
@@ -145,8 +156,11 @@ class LibertyDriver:
     raw_sink: called with every chunk of bytes read from the port (for raw.bin).
     timeout_s: port timeout and the wait for each query answer.
     settle_s: the wait after the first `P` of the recovery; command_gap_s: the pause after each
-    set command (where error replies are collected). stall_s: no byte for this long while
-    acquiring is a lost link.
+    set command (where error replies are collected). stall_s: no record for this long while
+    acquiring (at least two record periods) is a stall: a `stalled` event, then a poll or a `C` to
+    restart the output; twice as long is a lost link (`LinkError`, so the acquisition thread
+    reconnects). give_up_s: how long the acquisition thread waits for a record, across
+    reconnections, before it ends the session (read by `devices.acquisition`; None = never).
     """
 
     def __init__(
@@ -164,7 +178,8 @@ class LibertyDriver:
         timeout_s: float = 1.0,
         settle_s: float = 0.5,
         command_gap_s: float = 0.05,
-        stall_s: float = 5.0,
+        stall_s: float = 2.0,
+        give_up_s: float | None = 20.0,
     ) -> None:
         self.url = url
         self.stations = tuple(sorted({int(s) for s in stations}))
@@ -195,8 +210,20 @@ class LibertyDriver:
         self.timeout_s = float(timeout_s)
         self.settle_s = float(settle_s)
         self.command_gap_s = float(command_gap_s)
+        if not (math.isfinite(stall_s) and stall_s > 0):
+            raise ConfigurationError(f"stall_s {stall_s!r}: expected seconds > 0")
+        if give_up_s is not None and not (give_up_s > stall_s):
+            raise ConfigurationError(f"give_up_s {give_up_s!r}: expected seconds > stall_s ({stall_s:g})")
         self.stall_s = float(stall_s)
+        self.give_up_s = None if give_up_s is None else float(give_up_s)
         self.identity = ""
+        self.whoami: WhoAmI | None = None
+        #: the unit's frame tag (FRAME_TAGS), learned from its first binary reply; None before
+        self.frame_tag: bytes | None = None
+        #: tip offsets (x, y, z) cm, sensor frame, per station, as the unit reported them (`N`)
+        self.tip_offsets: dict[int, Vec3] = {}
+        #: what was last heard from the unit, in words (for stall reports and the give-up line)
+        self.last_heard = "nothing yet"
         self.station_map: StationMap | None = None
         self.items, self.budget, self._dropped_items = self._plan_output()
         # counters (read by tests and the acquisition thread's report)
@@ -233,6 +260,15 @@ class LibertyDriver:
 
     def _reset_stream_state(self) -> None:
         self._decoder = LibertyDecoder(self.items, "binary")
+        self._stalled_since: float | None = None
+        self._last_record_t = 0.0
+        self._last_record_station: dict[int, float] = {}
+        self._skip_report_t = 0.0
+        # (host t, bytes read, bytes skipped) snapshots over the last DIAGNOSE_S
+        self._skip_window: list[tuple[float, int, int]] = []
+        self._diagnosed = False
+        self._bytes_in = 0
+        self._raw_tail = b""
         self._ts_last: int | None = None
         self._ts_wrap = 0
         self._ts0: int | None = None
@@ -309,6 +345,8 @@ class LibertyDriver:
             self._link_error = LinkError(f"link to {self.url} lost: {err}")
             self._link_error.__cause__ = err
         self._last_byte_t = time.monotonic()
+        self._bytes_in += len(data)
+        self._raw_tail = (self._raw_tail + bytes(data))[-RAW_TAIL:]
         if self.raw_sink is not None:
             self.raw_sink(bytes(data))
         return bytes(data)
@@ -367,9 +405,16 @@ class LibertyDriver:
         self._set_every_station("O", *self.items)
         self._set_every_station("H", *self.hemisphere)
         self._activate_stations()
+        self._read_tip_offsets()
         if self.continuous_hz:
             self._set("R", CONTINUOUS_RATES[self.continuous_hz], essential=True)
         self._set("Q", 0, essential=False)  # frame count and timestamp from 0
+        if self.frame_tag is None:
+            log.info("no binary reply during set-up: the frame tag is learned from the first record")
+        # once the tag is known only it can start a frame: fewer false starts inside payloads
+        self._decoder = LibertyDecoder(
+            self.items, "binary", tags=None if self.frame_tag is None else (self.frame_tag,)
+        )
         budget = self.budget
         if budget.capacity_bytes_per_s is None:
             self._event(
@@ -398,9 +443,12 @@ class LibertyDriver:
             rate_hz=float(self.continuous_hz or DEFAULT_UPDATE_HZ),
             poll_hz=None if self.continuous_hz else self.rate_hz,
             bytes_per_s=budget.bytes_per_s,
+            **self._unit_facts(),
         )
         self._acquiring = True
-        self._last_byte_t = time.monotonic()
+        self._last_byte_t = self._last_record_t = time.monotonic()
+        self._skip_report_t = -math.inf  # the first skip is reported at once, later ones each second
+        self.last_heard = "nothing since the set-up"
         if self.continuous_hz:
             self._write(encode_command("C"))
         else:
@@ -419,6 +467,38 @@ class LibertyDriver:
         else:
             log.debug("answer to bare CR (discarded): %r", answer[:80])
 
+    def _unit_facts(self) -> dict[str, object]:
+        """What set-up learned about the unit, as flat values for the `configured` event (and so
+        for session.toml): frame tag, WhoAmI model line, station count, firmware lines, tip offsets."""
+        who = self.whoami
+        facts: dict[str, object] = {
+            "frame_tag": "" if self.frame_tag is None else self.frame_tag.decode("latin-1"),
+            "unit_model": who.model if who else "",
+            "unit_firmware": list(who.firmware) if who else [],
+        }
+        if who is not None and who.stations is not None:
+            facts["unit_stations"] = who.stations
+        if self.tip_offsets:
+            facts["tip_offset_stations"] = sorted(self.tip_offsets)
+            facts["tip_offsets_cm"] = [list(self.tip_offsets[st]) for st in sorted(self.tip_offsets)]
+        return facts
+
+    def _note_tag(self, reply: Reply, what: str) -> None:
+        """Learn the unit's frame tag from its first binary answer, and say which it is."""
+        if reply.fmt != "binary" or self.frame_tag is not None:
+            return
+        self.frame_tag = reply.tag
+        name = FRAME_TAGS.get(reply.tag, "unknown")
+        level = logging.INFO if reply.tag == b"LY" else logging.WARNING
+        log.log(
+            level,
+            "frame tag %r (%s) learned from the %s answer on %s",
+            reply.tag.decode("latin-1"),
+            name,
+            what,
+            self.url,
+        )
+
     def _whoami(self) -> None:
         """^V: the answer must name a Liberty (binary frame or ASCII text, whichever state)."""
         self._write(WHOAMI)
@@ -429,7 +509,13 @@ class LibertyDriver:
             )
 
         data = self._read_until(self.timeout_s, complete, quiet_s=0.15)
-        text = identity_text(data)
+        binary = _binary_whoami(data)
+        if binary is not None:
+            self._note_tag(binary, "WhoAmI")
+            who = parse_whoami(binary.body, binary=True)
+        else:
+            who = parse_whoami(identity_text(data).encode("latin-1"), binary=False)
+        text = who.text
         if not text:
             raise DeviceError(
                 f"no answer to WhoAmI (^V) from {self.url} within "
@@ -446,7 +532,9 @@ class LibertyDriver:
                 "the ASCII form unclear; accepted)"
             )
         self.identity = text
-        self._event("identity", text.splitlines()[0], identity=text)
+        self.whoami = who
+        first = who.model or text.splitlines()[0]
+        self._event("identity", first, identity=text, model=who.model, stations=who.stations)
 
     def _set(
         self,
@@ -498,8 +586,61 @@ class LibertyDriver:
         data = self._read_until(self.timeout_s, complete)
         for r in _replies(data):
             if r.answers(command) and not r.is_error:
+                self._note_tag(r, command)
                 return r
         return None
+
+    def query_tip_offset(self, station: int) -> Vec3 | None:
+        """`N<st>`: the station's tip offset (x, y, z), sensor frame, in the unit's current units
+        (cm after set-up); None when the unit gives no usable answer (a warning event says so)."""
+        query = encode_command("N", station)
+        self._write(query)
+
+        def answer(data: bytes) -> Reply | None:
+            return next((r for r in _replies(data) if r.answers("N") and r.station in (station, 0)), None)
+
+        data = self._read_until(self.timeout_s, lambda d: answer(d) is not None)
+        reply = answer(data)
+        if reply is None or reply.is_error:
+            why = "no answer" if reply is None else describe_error(reply.error)
+            message = f"station {station}: no tip offset read ({query!r}: {why})"
+            self._event("warning", message, station=station)
+            return None
+        self._note_tag(reply, "N")
+        try:
+            return parse_tip_offset(reply)
+        except DeviceError as err:
+            self._event("warning", f"station {station}: cannot read the tip offset: {err}", station=station)
+            return None
+
+    def _read_tip_offsets(self) -> None:
+        """Section 7: a stylus loads factory tip offsets at power-up, so its positions are already
+        at its tip; a plain sensor reads 0, 0, 0. Read every station's and warn about non-zero ones."""
+        self.tip_offsets = {}
+        for st in self.stations:
+            offset = self.query_tip_offset(st)
+            if offset is None:
+                continue
+            self.tip_offsets[st] = offset
+            if max(abs(v) for v in offset) > TIP_OFFSET_ZERO_CM:
+                x, y, z = offset
+                self._event(
+                    "warning",
+                    f"station {st} reports tip offsets ({x:.3f}, {y:.3f}, {z:.3f}) cm: a stylus, its "
+                    f"positions are already at its tip",
+                    station=st,
+                    tip_offset_cm=list(offset),
+                )
+        if self.tip_offsets:
+            listed = sorted(self.tip_offsets.items())
+            self._event(
+                "tip_offsets",
+                "tip offsets (cm, sensor frame): "
+                + ", ".join(f"{st}: ({v[0]:.3f}, {v[1]:.3f}, {v[2]:.3f})" for st, v in listed),
+                level=logging.INFO,
+                stations=sorted(self.tip_offsets),
+                offsets_cm=[list(self.tip_offsets[st]) for st in sorted(self.tip_offsets)],
+            )
 
     def _activate_stations(self) -> None:
         wanted = set(self.stations)
@@ -536,7 +677,8 @@ class LibertyDriver:
         """The records that arrived within `timeout_s` (default: the port timeout), or None.
 
         In polling mode the `P` commands are sent from here at `rate_hz`. Raises LinkError when the
-        link drops, the unit restarts or nothing arrives for `stall_s`.
+        link drops, the unit restarts or no record arrives for twice the stall time (after a
+        `stalled` event and a restart of the output at the stall time).
         """
         self._port()
         if not self._acquiring:
@@ -554,25 +696,97 @@ class LibertyDriver:
                     self._next_poll = max(self._next_poll + period, now)
                 wake = min(wake, self._next_poll)
             chunk = self._read_chunk(max(0.0, wake - now))
+            batch = None
             if chunk:
                 batch = self._handle(self._decoder.feed(chunk), time.monotonic())
-                if batch is not None:
-                    return batch
-            elif time.monotonic() - self._last_byte_t > self.stall_s:
-                raise LinkError(f"no data from {self.url} for {self.stall_s:g} s")
+            self._report_skipped(time.monotonic())
+            if batch is not None:
+                return batch
+            self._check_stall(time.monotonic())
             if time.monotonic() >= deadline:
                 return None
 
-    def _handle(self, items: list[object], host_t: float) -> SampleBatch | None:
-        skipped = self._decoder.skipped_bytes - self._skipped_reported
-        if skipped:
-            self._skipped_reported = self._decoder.skipped_bytes
+    @property
+    def stall_after_s(self) -> float:
+        """Seconds without a record that make a stall: stall_s, and at least two record periods."""
+        return max(self.stall_s, 2.0 / self.records_hz)
+
+    def _check_stall(self, now: float) -> None:
+        """No record for the stall time: report it and restart the output; for twice that, the
+        link is taken as lost (LinkError: the acquisition thread reconnects and sets up again)."""
+        quiet = now - self._last_record_t
+        limit = self.stall_after_s
+        if quiet < limit:
+            return
+        if self._stalled_since is None:
+            self._stalled_since = self._last_record_t
+            silent = [st for st in self.stations if now - self._last_record_station.get(st, 0.0) >= limit]
+            heard = "no byte" if now - self._last_byte_t >= limit else "bytes but no record"
+            action = "sending C to restart continuous output" if self.continuous_hz else "polling again"
+            self._event(
+                "stalled",
+                f"no record from stations {silent} for {quiet:.1f} s ({heard}); last heard: "
+                f"{self.last_heard}; {action}",
+                level=logging.WARNING,
+                stations=silent,
+                quiet_s=quiet,
+                last_heard=self.last_heard,
+            )
+            if self.continuous_hz:
+                self._write(encode_command("C"))
+            else:
+                self._write(POLL)
+                self._next_poll = now + 1.0 / self.rate_hz
+            return
+        if quiet >= 2 * limit:
+            raise LinkError(
+                f"no record from {self.url} for {quiet:.1f} s (output restarted at {limit:g} s did not "
+                f"help); last heard: {self.last_heard}"
+            )
+
+    def _report_skipped(self, now: float) -> None:
+        """Skipped bytes, at most once per SKIPPED_REPORT_S: the count and the first bytes in hex;
+        and, when nearly everything read for DIAGNOSE_S was skipped, what is likely wrong."""
+        dec = self._decoder
+        skipped = dec.skipped_bytes - self._skipped_reported
+        if skipped and now - self._skip_report_t >= SKIPPED_REPORT_S:
+            first = dec.take_skipped_sample()
+            since = "" if math.isinf(self._skip_report_t) else f" in {now - self._skip_report_t:.1f} s"
+            self._skipped_reported = dec.skipped_bytes
+            self._skip_report_t = now
+            self.last_heard = f"{skipped} byte(s) that were no record, starting {first.hex(' ')}"
             self._event(
                 "skipped_bytes",
-                f"skipped {skipped} byte(s) that were no record ({self._decoder.skipped_bytes} in all)",
+                f"skipped {skipped} byte(s) that were no record{since} "
+                f"({dec.skipped_bytes} in all); first: {first.hex(' ')}",
+                level=logging.WARNING,
                 count=skipped,
-                total=self._decoder.skipped_bytes,
+                total=dec.skipped_bytes,
+                first_hex=first.hex(" "),
             )
+        self._diagnose(now)
+
+    def _diagnose(self, now: float) -> None:
+        """Once per stream: nearly all bytes of the last DIAGNOSE_S skipped -> a `diagnosis` event."""
+        self._skip_window.append((now, self._bytes_in, self._decoder.skipped_bytes))
+        while len(self._skip_window) > 1 and now - self._skip_window[1][0] >= DIAGNOSE_S:
+            self._skip_window.pop(0)
+        t0, read0, skipped0 = self._skip_window[0]
+        read = self._bytes_in - read0
+        skipped = self._decoder.skipped_bytes - skipped0
+        if self._diagnosed or now - t0 < DIAGNOSE_S or read < 64 or skipped < DIAGNOSE_SKIPPED * read:
+            return
+        self._diagnosed = True
+        self._event(
+            "diagnosis",
+            f"{skipped} of the {read} bytes read from {self.url} in the last {now - t0:.1f} s were no "
+            f"record: {likely_cause(self._raw_tail, record_size(self.items))}",
+            level=logging.WARNING,
+            read=read,
+            skipped=skipped,
+        )
+
+    def _handle(self, items: list[object], host_t: float) -> SampleBatch | None:
         records: list[LibertyRecord] = []
         for x in items:
             if isinstance(x, LibertyRecord):
@@ -592,12 +806,33 @@ class LibertyDriver:
                     f"the unit on {self.url} restarted (LIBERTY Ready!) and lost its configuration"
                 )
             elif isinstance(x, Reply) and x.is_error:
+                self.last_heard = f"an error reply {x.text!r}"
                 self._event("warning", f"error reply while acquiring: {x.text!r} ({describe_error(x.error)})")
             elif isinstance(x, TextLine | Reply):
-                log.debug("ignored while acquiring: %r", x)
+                # section 7: echoes and replies nobody asked for are tolerated, and logged
+                self.last_heard = f"a stray reply {x.text[:40]!r}"
+                log.info("stray reply while acquiring (ignored): %r", x)
         if not records:
             return None
-        return self._to_batch(records, host_t)
+        if self._decoder.tag is not None and self.frame_tag is None:
+            self.frame_tag = self._decoder.tag
+            log.info("frame tag %r learned from the first record", self.frame_tag.decode("latin-1"))
+        for r in records:
+            self._last_record_station[r.station] = host_t
+        self._last_record_t = host_t
+        if self._stalled_since is not None:
+            quiet = host_t - self._stalled_since
+            self._stalled_since = None
+            self._event(
+                "recovered",
+                f"records again from {self.url} after {quiet:.1f} s without one",
+                level=logging.WARNING,
+                quiet_s=quiet,
+            )
+        batch = self._to_batch(records, host_t)
+        last = records[-1]
+        self.last_heard = f"a record of station {last.station} at device time {batch.t_s[-1]:.2f} s"
+        return batch
 
     def _to_batch(self, records: list[LibertyRecord], host_t: float) -> SampleBatch:
         n = len(records)
@@ -777,6 +1012,12 @@ def _replies(data: bytes) -> list[Reply]:
     return [x for x in dec.feed(data) + dec.flush() if isinstance(x, Reply)]
 
 
+def _binary_whoami(data: bytes) -> Reply | None:
+    """The binary `^V` answer in `data`, if the unit answered in binary."""
+    dec = LibertyDecoder(None, "binary")
+    return next((x for x in dec.feed(data) + dec.flush() if isinstance(x, Reply) and x.answers("^V")), None)
+
+
 def identity_text(data: bytes) -> str:
     """The WhoAmI text in an answer: the body of a binary ^V reply, else the ASCII lines."""
     dec = LibertyDecoder(None, "binary")
@@ -793,3 +1034,38 @@ def identity_text(data: bytes) -> str:
         if is_liberty_identity(line):
             return "\n".join(lines[i:]).strip()
     return "\n".join(lines).strip()
+
+
+def likely_cause(data: bytes, record_bytes: int) -> str:
+    """In plain words, why bytes that should be binary records decode to nothing.
+
+    Text with line ends is a unit in ASCII mode; two bytes that come back at a fixed distance, each
+    followed by a station number, are another frame tag; anything else looks like a wrong baud rate.
+    """
+    if not data:
+        return "nothing to look at"
+    printable = sum(1 for b in data if 0x20 <= b < 0x7F or b in (0x0D, 0x0A))
+    if printable >= 0.95 * len(data) and (b"\r" in data or b"\n" in data):
+        return (
+            f"the unit seems to be in ASCII mode (F0): it sends text such as {data[-40:]!r}; "
+            "restart the session (it sends F1) or check that nothing else writes to the unit"
+        )
+    counts: Counter[bytes] = Counter()
+    for i in range(len(data) - 2):
+        if 1 <= data[i + 2] <= 16:
+            counts[data[i : i + 2]] += 1
+    for pair, n in counts.most_common(3):
+        if n < 3 or pair in FRAME_TAGS:
+            continue
+        at = [i for i in range(len(data) - 1) if data[i : i + 2] == pair]
+        steps = Counter(b - a for a, b in itertools.pairwise(at))
+        step, hits = steps.most_common(1)[0] if steps else (0, 0)
+        if hits >= 2 and step >= 8:
+            return (
+                f"frames seem to start with the tag {pair!r} ({pair.hex(' ')}) every {step} bytes "
+                f"(records here are {record_bytes} bytes): another frame tag than {sorted(FRAME_TAGS)}"
+            )
+    return (
+        "the bytes look random: most likely a wrong baud rate (the Liberty's default is 115200; "
+        "check the unit's DIP switches) or a different device on this port"
+    )

@@ -22,6 +22,16 @@ HEADER_SIZE = 8
 SYNC = b"LY"
 BANNER = b"LIBERTY Ready!"
 
+#: Frame tags of the family (bytes 0-1 of a binary frame): the standard Liberty's `LY`, the manual's
+#: 0x5041 for the LIBERTY HST (little-endian, so the bytes `AP`), and what VRPN and the vendor's
+#: Linux sample also accept: `PA` (Patriot, and 0x5041 read big-endian) and `LU` (the wireless Latus).
+FRAME_TAGS: dict[bytes, str] = {
+    b"LY": "LIBERTY",
+    b"AP": "LIBERTY HST (the manual's 0x5041)",
+    b"PA": "Patriot (0x5041 read big-endian)",
+    b"LU": "Latus",
+}
+
 #: Control commands are sent as the literal control byte.
 CONTROL_CODES: dict[str, int] = {"^U": 0x15, "^V": 0x16, "^Y": 0x19, "^E": 0x05, "^O": 0x0F, "^B": 0x02}
 
@@ -138,7 +148,8 @@ class OutputItem:
             return 1
         if self.id == 1:
             return 2
-        return len(self.ascii_format % 0) * self.count
+        rows = 3 * len(CRLF) if self.id == 6 else 0  # item 6's rows end with CR LF
+        return len(self.ascii_format % 0) * self.count + rows
 
     @property
     def is_int(self) -> bool:
@@ -229,6 +240,7 @@ class Reply:
     station: 0 when not about a station. command: the command byte it answers (ASCII answers give
     the letter; lower case for control commands). error: error byte/char code, 0 = OK.
     body: the bytes after the header (binary) or after the 5-char header (ASCII, no line end).
+    tag: the two tag bytes of a binary frame (`LY`, `AP`...; FRAME_TAGS).
     """
 
     station: int
@@ -236,6 +248,7 @@ class Reply:
     error: int
     body: bytes
     fmt: str = "binary"
+    tag: bytes = SYNC  # the frame tag of a binary reply (FRAME_TAGS)
 
     @property
     def text(self) -> str:
@@ -291,8 +304,17 @@ def _values(record: LibertyRecord, item: OutputItem) -> tuple[float | int, ...]:
     return vals
 
 
-def encode_record(record: LibertyRecord, items: Sequence[int], fmt: str = "binary") -> bytes:
-    """The bytes of one station record for output list `items`, binary (`F1`) or ASCII (`F0`)."""
+def _check_tag(tag: bytes) -> bytes:
+    if tag not in FRAME_TAGS:
+        raise ProtocolError(f"frame tag {tag!r} is not one of {sorted(FRAME_TAGS)}")
+    return tag
+
+
+def encode_record(
+    record: LibertyRecord, items: Sequence[int], fmt: str = "binary", *, tag: bytes = SYNC
+) -> bytes:
+    """The bytes of one station record for output list `items`, binary (`F1`, framed with `tag`)
+    or ASCII (`F0`)."""
     items = check_items(items)
     if _check_fmt(fmt) == "binary":
         body = bytearray()
@@ -308,7 +330,7 @@ def encode_record(record: LibertyRecord, items: Sequence[int], fmt: str = "binar
                     vals = tuple(int(v) & 0xFFFFFFFF for v in vals)
                 body += struct.pack("<" + it.struct_code, *vals)
         return struct.pack(
-            "<2sBBBBh", SYNC, record.station, record.command, record.error, 0, len(body)
+            "<2sBBBBh", _check_tag(tag), record.station, record.command, record.error, 0, len(body)
         ) + bytes(body)
     err = " " if record.error == 0 else chr(record.error)
     text = [f"{record.station:02d}{err} "]
@@ -316,16 +338,25 @@ def encode_record(record: LibertyRecord, items: Sequence[int], fmt: str = "binar
         it = OUTPUT_ITEMS[i]
         if it.field is None:
             text.append(it.ascii_format)
+        elif it.id == 6:
+            # section 7: each of the three rows of direction cosines ends with CR LF
+            vals = _values(record, it)
+            for row in range(3):
+                text.extend(it.ascii_format % v for v in vals[3 * row : 3 * row + 3])
+                text.append("\r\n")
         else:
             text.extend(it.ascii_format % v for v in _values(record, it))
     return "".join(text).encode("latin-1")
 
 
-def encode_reply(station: int, command: int, error: int, body: bytes | str, fmt: str = "binary") -> bytes:
-    """A query answer or error reply: binary 8-byte header + body, or ASCII `SSc<err> ` + text."""
+def encode_reply(
+    station: int, command: int, error: int, body: bytes | str, fmt: str = "binary", *, tag: bytes = SYNC
+) -> bytes:
+    """A query answer or error reply: binary 8-byte header (framed with `tag`) + body, or ASCII
+    `SSc<err> ` + text."""
     data = body.encode("latin-1") if isinstance(body, str) else bytes(body)
     if _check_fmt(fmt) == "binary":
-        return struct.pack("<2sBBBBh", SYNC, station, command, error, 0, len(data)) + data
+        return struct.pack("<2sBBBBh", _check_tag(tag), station, command, error, 0, len(data)) + data
     if command < 0x20:  # control commands answer with their lower-case letter
         letter = {v: k[1].lower() for k, v in CONTROL_CODES.items()}.get(command, "?")
     else:
@@ -381,8 +412,79 @@ def parse_station_map(reply: Reply) -> StationMap:
 
 
 def is_liberty_identity(text: str) -> bool:
-    """True if a WhoAmI answer names a Liberty (`Polhemus LIBERTY ...`)."""
+    """True if a WhoAmI answer names a Liberty (`Polhemus LIBERTY ...`), in any letter case."""
     return "liberty" in text.lower()
+
+
+_STATIONS_LINE = re.compile(r"(\d+)\s*-?\s*stations?\b", re.IGNORECASE)
+_FIRMWARE_LINE = re.compile(r"firmware|version|\brev", re.IGNORECASE)
+
+
+@dataclass(frozen=True)
+class WhoAmI:
+    """A WhoAmI (`^V`) answer, read liberally (section 7: lengths differ between firmware).
+
+    text: the answer's text, lines joined with "\\n". model: the line naming the unit
+    (`Polhemus LIBERTY HST`), "" if none. stations: the count the text or the binary prefix gives,
+    None if neither. firmware: the lines naming a firmware or version. sensor_count, tracker_type:
+    the 3-byte prefix of a binary answer (None for ASCII; tracker type 0 = Liberty).
+    """
+
+    text: str
+    model: str = ""
+    stations: int | None = None
+    firmware: tuple[str, ...] = ()
+    sensor_count: int | None = None
+    tracker_type: int | None = None
+
+    @property
+    def is_liberty(self) -> bool:
+        """True when the text names a Liberty."""
+        return is_liberty_identity(self.text)
+
+
+def parse_whoami(body: bytes, *, binary: bool) -> WhoAmI:
+    """Read a WhoAmI answer body of any length: a binary `^V` frame's body (3 bytes: sensor count,
+    tracker type, reserved, then text) or ASCII text (header already removed)."""
+    sensor_count = tracker_type = None
+    # the binary prefix is 3 non-text bytes; a firmware that leaves it out starts with text
+    if binary and len(body) >= 3 and not any(0x20 <= b < 0x7F for b in body[:3]):
+        sensor_count, tracker_type = body[0], body[1]
+        body = body[3:]
+    raw = body.decode("latin-1").replace("\r\n", "\n").replace("\r", "\n")
+    lines = [ln.strip("\x00 \t") for ln in raw.split("\n")]
+    text = "\n".join(lines).strip("\n")
+    model = next((ln for ln in lines if is_liberty_identity(ln) or "polhemus" in ln.lower()), "")
+    stations: int | None = None
+    for ln in lines:
+        m = _STATIONS_LINE.search(ln)
+        if m is not None and 0 < int(m.group(1)) <= 16:
+            stations = int(m.group(1))
+            break
+    if stations is None and sensor_count is not None and 0 < sensor_count <= 16:
+        stations = sensor_count
+    firmware = tuple(ln for ln in lines if ln and ln != model and _FIRMWARE_LINE.search(ln))
+    return WhoAmI(text, model, stations, firmware, sensor_count, tracker_type)
+
+
+def parse_tip_offset(reply: Reply) -> Vec3:
+    """An `N<st>` answer: the tip offset (x, y, z) in the sensor frame, current units.
+
+    Binary body: 3 float32; ASCII: three numbers separated by commas or blanks.
+    """
+    if reply.fmt == "binary":
+        if len(reply.body) < 12:
+            raise ProtocolError(f"N answer body {reply.body!r} is shorter than 12 bytes (3 float32)")
+        x, y, z = struct.unpack_from("<3f", reply.body)
+        return (x, y, z)
+    numbers = [t for t in re.split(r"[,\s]+", reply.text) if t]
+    try:
+        values = [float(t) for t in numbers[-3:]]
+    except ValueError:
+        values = []
+    if len(values) != 3:
+        raise ProtocolError(f"N answer {reply.text!r} is not three numbers")
+    return (values[0], values[1], values[2])
 
 
 # --------------------------------------------------------------------------- decoder
@@ -394,6 +496,16 @@ _NUMBER = re.compile(rb"[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?")
 _INT = re.compile(rb"[+-]?\d+")
 _ASCII_FLAGS = b" " + bytes(sorted(RUNTIME_FLAGS))
 _ASCII_RECORD_HEAD = re.compile(rb"(\d\d)([" + re.escape(_ASCII_FLAGS) + rb"])[ \t]")
+# Appendix B's header puts the command letter before the error character. Only `P` is told apart:
+# `C` and `c` are runtime flags too, so `01C ` reads as table 2-46's (flag C) header.
+_ASCII_RECORD_HEAD_CMD = re.compile(rb"(\d\d)[Pp]([" + re.escape(_ASCII_FLAGS) + rb"])[ \t]")
+
+
+def _ascii_head(line: bytes) -> re.Match[bytes] | None:
+    """The station / error header of an ASCII record (either layout of section 7), or None."""
+    return _ASCII_RECORD_HEAD_CMD.match(line) or _ASCII_RECORD_HEAD.match(line)
+
+
 _ASCII_REPLY_HEAD = re.compile(rb"(\d\d)([A-Za-z])([\x20-\x7e]) ")
 _LINE_END = re.compile(rb"[\r\n]")
 _REPLY_COMMANDS = frozenset(range(0x01, 0x20)) | frozenset(
@@ -407,19 +519,31 @@ class LibertyDecoder:
     items: the configured output list, or None while it is unknown (setup: only replies are
     decoded; binary data frames come back as `Reply` with the raw body).
     fmt: "binary" (`F1`) or "ascii" (`F0`; line based, the list should end with item 1).
-    Damage is skipped one byte at a time; `skipped_bytes` counts bytes that ended up in no item.
+    tags: the frame tags a binary frame may start with (default: the whole family, FRAME_TAGS);
+    a host that has learned its unit's tag passes just that one (fewer false starts in payloads).
+    `tag` is the tag of the first binary frame decoded (None before), `tags_seen` counts frames by tag.
+    Damage is skipped one byte at a time; `skipped_bytes` counts bytes that ended up in no item, and
+    `take_skipped_sample()` returns the first of them since the last call (for reports).
     """
+
+    #: skipped bytes kept for `take_skipped_sample`
+    SKIP_SAMPLE = 16
 
     def __init__(
         self,
         items: Sequence[int] | None = None,
         fmt: str = "binary",
         *,
+        tags: Iterable[bytes] | None = None,
         max_reply_body: int | None = None,
         max_line: int = 4096,
     ) -> None:
         self.fmt = _check_fmt(fmt)
         self._buf = bytearray()
+        self.set_tags(tags)
+        self.tag: bytes | None = None
+        self.tags_seen: dict[bytes, int] = {}
+        self._skip_sample = bytearray()
         self.skipped_bytes = 0
         self.records = 0
         self.replies = 0
@@ -452,6 +576,30 @@ class LibertyDecoder:
                 self.items,
             )
 
+    def set_tags(self, tags: Iterable[bytes] | None) -> None:
+        """The frame tags accepted from now on (None = every tag of FRAME_TAGS)."""
+        self.tags = tuple(FRAME_TAGS) if tags is None else tuple(_check_tag(bytes(t)) for t in tags)
+        if not self.tags:
+            raise ProtocolError("tags is empty, expected at least one frame tag")
+        # where a frame (or the banner, which starts with L) may start
+        firsts = sorted({t[0] for t in self.tags} | {BANNER[0]})
+        self._start = re.compile(b"[" + re.escape(bytes(firsts)) + b"]")
+
+    def take_skipped_sample(self) -> bytes:
+        """The first skipped bytes (at most SKIP_SAMPLE) since the last call; clears them."""
+        out = bytes(self._skip_sample)
+        self._skip_sample.clear()
+        return out
+
+    def _skip(self, buf: bytearray, start: int, end: int) -> None:
+        """Count buf[start:end] as skipped and keep the first of them for the report."""
+        if end <= start:
+            return
+        self.skipped_bytes += end - start
+        room = self.SKIP_SAMPLE - len(self._skip_sample)
+        if room > 0:
+            self._skip_sample += buf[start : min(end, start + room)]
+
     def set_format(self, fmt: str) -> None:
         """Switch between binary and ASCII (after `F0`/`F1`); buffered bytes are kept."""
         self.fmt = _check_fmt(fmt)
@@ -471,7 +619,7 @@ class LibertyDecoder:
     def flush(self) -> list[Decoded]:
         """End of input: decide what the buffer holds without waiting for more; clears it."""
         out = self._run_binary(final=True) if self.fmt == "binary" else self._run_ascii(final=True)
-        self.skipped_bytes += len(self._buf)
+        self._skip(self._buf, 0, len(self._buf))
         self._buf.clear()
         return out
 
@@ -483,7 +631,10 @@ class LibertyDecoder:
         """
         avail = len(buf) - p
         head = bytes(buf[p : p + HEADER_SIZE])
-        if head[:2] != SYNC[: len(head[:2])]:
+        if avail >= 2:
+            if head[:2] not in self.tags:
+                return _BAD
+        elif not any(t.startswith(head) for t in self.tags):
             return _BAD
         if avail >= 3 and head[2] > 16:
             return _BAD
@@ -520,14 +671,15 @@ class LibertyDecoder:
     def _inner_header(self, buf: bytearray, start: int, end: int, final: bool) -> str | None:
         """Look for a header starting in buf[start:end]: `_BAD` if a valid one (the outer frame is
         then suspect), `_NEED_MORE` if one may start there but is cut by the buffer end."""
-        q = buf.find(b"L", start, end)
-        while q != -1:
+        m = self._start.search(buf, start, end)
+        while m is not None:
+            q = m.start()
             status = self._header_status(buf, q, inner=True)
             if isinstance(status, tuple):
                 return _BAD
             if status == _NEED_MORE and not final:
                 return _NEED_MORE
-            q = buf.find(b"L", q + 1, end)
+            m = self._start.search(buf, q + 1, end)
         return None
 
     def _try_frame(self, buf: bytearray, p: int, final: bool) -> str | tuple[Decoded, int]:
@@ -547,11 +699,19 @@ class LibertyDecoder:
         body = bytes(buf[p + HEADER_SIZE : end])
         if kind == 0 and any(body[o : o + len(b)] != b for o, b in self._fixed):
             return _BAD
+        tag = bytes(buf[p : p + 2])
         if kind == 1:
             if is_command_error(err) and not _is_text(body):
                 return _BAD
-            return Reply(st, cmd, err, body, "binary"), end - p
+            self._saw_tag(tag)
+            return Reply(st, cmd, err, body, "binary", tag), end - p
+        self._saw_tag(tag)
         return self._unpack_body(st, cmd, err, body), end - p
+
+    def _saw_tag(self, tag: bytes) -> None:
+        if self.tag is None:
+            self.tag = tag
+        self.tags_seen[tag] = self.tags_seen.get(tag, 0) + 1
 
     def _unpack_body(self, st: int, cmd: int, err: int, body: bytes) -> LibertyRecord:
         assert self._layout is not None
@@ -570,12 +730,13 @@ class LibertyDecoder:
         out: list[Decoded] = []
         p = 0
         while p < len(buf):
-            q = buf.find(b"L", p)
-            if q == -1:
-                self.skipped_bytes += len(buf) - p
+            m = self._start.search(buf, p)
+            if m is None:
+                self._skip(buf, p, len(buf))
                 p = len(buf)
                 break
-            self.skipped_bytes += q - p
+            q = m.start()
+            self._skip(buf, p, q)
             p = q
             tail = bytes(buf[p : p + len(BANNER)])
             if tail == BANNER:
@@ -588,7 +749,7 @@ class LibertyDecoder:
             if result == _NEED_MORE:
                 break
             if result == _BAD:
-                self.skipped_bytes += 1
+                self._skip(buf, p, p + 1)
                 p += 1
                 continue
             item, n = result  # type: ignore[misc]
@@ -617,15 +778,59 @@ class LibertyDecoder:
                     p = len(buf)
                 break
             line = bytes(buf[p : m.start()])
-            p = m.end()
+            nxt = m.end()
+            if self._spans_lines and self._short_record(line):
+                # item 6 ends each of its three rows with CR LF: the record goes on below
+                joined = self._join_rows(buf, line, nxt, final)
+                if joined is None:
+                    break  # its next rows have not arrived yet
+                line, nxt = joined
+            p = nxt
             if line.strip():
                 out.extend(self._ascii_line(line))
         del buf[:p]
         return out
 
+    @property
+    def _spans_lines(self) -> bool:
+        return self.items is not None and 6 in self.items
+
+    def _expected_tokens(self) -> int:
+        assert self._layout is not None
+        return sum(it.count for it in self._layout)
+
+    def _short_record(self, line: bytes) -> bool:
+        """A record head followed by fewer values than the list holds (a record cut into rows)."""
+        m = _ascii_head(line)
+        return m is not None and 0 < len(line[m.end() :].split()) < self._expected_tokens()
+
+    def _join_rows(self, buf: bytearray, line: bytes, p: int, final: bool) -> tuple[bytes, int] | None:
+        """`line` joined with the next rows (at most 3, until the values are all there) and the
+        offset after them; None when a row's end has not arrived and more input may come."""
+        want = self._expected_tokens()
+        rows = 0
+
+        def values(text: bytes) -> int:
+            m = _ascii_head(text)
+            return len(text[m.end() :].split()) if m is not None else 0
+
+        while rows < 3 and values(line) < want:
+            q = p
+            while q < len(buf) and buf[q] in b"\r\n":
+                q += 1
+            m = _LINE_END.search(buf, q)
+            if m is None:
+                if final:
+                    return line, p
+                return None
+            line += b" " + bytes(buf[q : m.start()])
+            p = m.end()
+            rows += 1
+        return line, p
+
     def _ascii_record(self, line: bytes) -> LibertyRecord | None:
         assert self._layout is not None
-        m = _ASCII_RECORD_HEAD.match(line)
+        m = _ascii_head(line)
         if m is None:
             return None
         st = int(m.group(1))
@@ -655,7 +860,9 @@ class LibertyDecoder:
 
     def _ascii_line(self, line: bytes) -> list[Decoded]:
         if BANNER in line:
-            self.skipped_bytes += len(line) - len(BANNER)
+            at = line.index(BANNER)
+            self._skip(bytearray(line), 0, at)
+            self._skip(bytearray(line), at + len(BANNER), len(line))
             return [Banner()]
         if self._layout is not None:
             for k in range(len(line)):
@@ -663,7 +870,7 @@ class LibertyDecoder:
                     continue
                 rec = self._ascii_record(line[k:])
                 if rec is not None:
-                    self.skipped_bytes += k
+                    self._skip(bytearray(line), 0, k)
                     self.records += 1
                     return [rec]
         m = _ASCII_REPLY_HEAD.match(line)

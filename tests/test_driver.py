@@ -47,7 +47,13 @@ class FakeLiberty:
         banner_after_polls: int | None = None,
         frame_step: int = 1,
         star_ok: bool = True,
+        tag: bytes = b"LY",
+        tip_offsets_in: dict[int, tuple[float, float, float]] | None = None,
+        mute: bool = False,
     ) -> None:
+        self.tag = tag  # b"LY", or the LIBERTY HST's 0x5041 little-endian (section 7)
+        self.tip_offsets_in = tip_offsets_in or {}
+        self.mute = mute  # answers its set-up, never sends a record
         self.frame_step = frame_step
         self.star_ok = star_ok  # False: a unit whose firmware rejects `*` as a station
         self.detected = detected
@@ -124,21 +130,22 @@ class FakeLiberty:
                 12: struct.pack("<i", 0),
                 0: b" ",
             }[i]
-        return b"LY" + bytes([st]) + cmd + bytes([err, 0]) + struct.pack("<h", len(body)) + body
+        return self.tag + bytes([st]) + cmd + bytes([err, 0]) + struct.pack("<h", len(body)) + body
 
     def _cycle(self, cmd: bytes) -> bytes:
         self.binary_cycles += self.binary and self.frame not in self.skip_frames
         out = (
             b""
-            if self.frame in self.skip_frames
+            if self.frame in self.skip_frames or self.mute
             else b"".join(self._record(s, cmd) for s in sorted(self.active))
         )
         self.frame += self.frame_step
         return out
 
-    def _reply(self, cmd: int, body: bytes, err: int = 0, ascii_letter: str = "") -> bytes:
+    def _reply(self, cmd: int, body: bytes, err: int = 0, ascii_letter: str = "", station: int = 0) -> bytes:
         if self.binary:
-            return b"LY\x00" + bytes([cmd, err, 0]) + struct.pack("<h", len(body)) + body
+            head = self.tag + bytes([station, cmd, err, 0])
+            return head + struct.pack("<h", len(body)) + body
         return (f"00{ascii_letter} ".encode() if ascii_letter else b"") + body
 
     def _execute(self, line: bytes) -> bytes:
@@ -147,7 +154,9 @@ class FakeLiberty:
             return self._reply(0x0D, b"Invalid Command\r\n", 1)
         head, args = line[:1], line[1:].decode()
         if head == b"\x16":
-            if self.binary or not self.ascii_whoami_header:
+            if self.binary:  # sensor count, tracker type 0, reserved, then the text (section 7)
+                return self._reply(0x16, bytes([len(self.detected), 0, 0]) + self.whoami.encode())
+            if not self.ascii_whoami_header:
                 return self._reply(0x16, self.whoami.encode())
             return self._reply(0x16, self.whoami.encode(), ascii_letter="v ")
         if head == b"\x15":
@@ -174,6 +183,12 @@ class FakeLiberty:
             self.frame = 0
         elif letter == b"C":
             self.streaming = 1.0 / self.rate_hz
+        elif letter == b"N" and "," not in args:
+            st = int(args)
+            off = [v * (2.54 if self.cm else 1.0) for v in self.tip_offsets_in.get(st, (0.0, 0.0, 0.0))]
+            if self.binary:
+                return self._reply(ord("N"), struct.pack("<3f", *off), station=st)
+            return f"{st:02d}N  {off[0]:8.3f},{off[1]:8.3f},{off[2]:8.3f}\r\n".encode()
         elif letter != b"H":
             return self._reply(line[0], b"Invalid Command\r\n", 1)
         return b""
@@ -239,9 +254,18 @@ class FakeLiberty:
                 next_cycle = now
 
 
+#: the two models every driver test runs against: a standard unit and a LIBERTY HST (section 7)
+MODEL_TAGS = {"standard": b"LY", "hst": b"AP"}
+
+
+@pytest.fixture(params=sorted(MODEL_TAGS))
+def model(request: pytest.FixtureRequest) -> str:
+    return str(request.param)
+
+
 @pytest.fixture
-def fake() -> Iterator[FakeLiberty]:
-    unit = FakeLiberty()
+def fake(model: str) -> Iterator[FakeLiberty]:
+    unit = FakeLiberty(tag=MODEL_TAGS[model])
     yield unit
     unit.close()
 
@@ -321,7 +345,20 @@ def test_setup_sequence_and_polling(fake: FakeLiberty) -> None:
         batch = read_n(d, 30)
         events = d.events()
     setup = fake.commands[: fake.commands.index(b"Q0") + 1]
-    assert setup == [b"P", b"", b"\x16", b"F1", b"U1", b"O*,2,8,9,11,1", b"H*,0,0,-1", b"\x150", b"Q0"]
+    assert setup == [
+        b"P",
+        b"",
+        b"\x16",
+        b"F1",
+        b"U1",
+        b"O*,2,8,9,11,1",
+        b"H*,0,0,-1",
+        b"\x150",
+        b"N1",
+        b"N2",
+        b"N3",
+        b"Q0",
+    ]
     assert fake.commands[len(setup)] == b"P"  # then polls
     assert set(batch.station.tolist()) == {1, 2, 3}
     # centimetres (U1 honoured) and the fake's positions: x = 10 + station + 0.01 * frame
@@ -343,8 +380,8 @@ def test_setup_sequence_and_polling(fake: FakeLiberty) -> None:
     assert sum(len(c) for c in raw) >= len(batch) * 34
 
 
-def test_unit_rejecting_star_gets_one_command_per_station() -> None:
-    unit = FakeLiberty(star_ok=False)
+def test_unit_rejecting_star_gets_one_command_per_station(model: str) -> None:
+    unit = FakeLiberty(tag=MODEL_TAGS[model], star_ok=False)
     try:
         with LibertyDriver(unit.url, **FAST) as d:
             batch = read_n(d, 6)
@@ -359,8 +396,8 @@ def test_unit_rejecting_star_gets_one_command_per_station() -> None:
         unit.close()
 
 
-def test_ascii_whoami_without_header() -> None:
-    unit = FakeLiberty(ascii_whoami_header=False)
+def test_ascii_whoami_without_header(model: str) -> None:
+    unit = FakeLiberty(tag=MODEL_TAGS[model], ascii_whoami_header=False)
     try:
         with LibertyDriver(unit.url, **FAST) as d:
             assert d.identity.splitlines() == ["Polhemus LIBERTY 8-station system", "Firmware 1.2.3"]
@@ -368,9 +405,9 @@ def test_ascii_whoami_without_header() -> None:
         unit.close()
 
 
-def test_continuous_frame_gaps_and_flags() -> None:
+def test_continuous_frame_gaps_and_flags(model: str) -> None:
     flags = {f: ord("u") for f in range(40, 45)} | {60: ord("c")}
-    unit = FakeLiberty(skip_frames=frozenset({20, 21, 50}), flags=flags)
+    unit = FakeLiberty(tag=MODEL_TAGS[model], skip_frames=frozenset({20, 21, 50}), flags=flags)
     try:
         with LibertyDriver(unit.url, continuous_hz=240, stations=(1, 2), **FAST) as d:
             assert unit.active == {1, 2}  # station 3 deactivated with ^U3,0
@@ -390,9 +427,9 @@ def test_continuous_frame_gaps_and_flags() -> None:
         unit.close()
 
 
-def test_frame_count_stepping_by_two_at_120_hz() -> None:
+def test_frame_count_stepping_by_two_at_120_hz(model: str) -> None:
     # the page does not say whether the count steps by 1 or 2 per record at 120 Hz: accept both
-    unit = FakeLiberty(frame_step=2, skip_frames=frozenset({40, 42}))
+    unit = FakeLiberty(tag=MODEL_TAGS[model], frame_step=2, skip_frames=frozenset({40, 42}))
     try:
         with LibertyDriver(unit.url, continuous_hz=120, stations=(1,), **FAST) as d:
             read_n(d, 40)
@@ -412,8 +449,8 @@ def test_recovers_a_unit_left_streaming_binary(fake: FakeLiberty) -> None:
     np.testing.assert_allclose(batch.xyz_cm[:, 1], -5.0 + batch.station, atol=1e-5)
 
 
-def test_wrong_whoami_is_refused() -> None:
-    unit = FakeLiberty(whoami="Polhemus FASTRAK 4 stations\r\n")
+def test_wrong_whoami_is_refused(model: str) -> None:
+    unit = FakeLiberty(tag=MODEL_TAGS[model], whoami="Polhemus FASTRAK 4 stations\r\n")
     try:
         with pytest.raises(DeviceError, match="FASTRAK"), LibertyDriver(unit.url, **FAST):
             pass
@@ -421,8 +458,8 @@ def test_wrong_whoami_is_refused() -> None:
         unit.close()
 
 
-def test_undetected_station_is_refused() -> None:
-    unit = FakeLiberty(detected=(1, 2))
+def test_undetected_station_is_refused(model: str) -> None:
+    unit = FakeLiberty(tag=MODEL_TAGS[model], detected=(1, 2))
     try:
         with pytest.raises(ConfigurationError, match=r"stations \[3\] have no sensor"):
             LibertyDriver(unit.url, **FAST).open()
@@ -430,8 +467,8 @@ def test_undetected_station_is_refused() -> None:
         unit.close()
 
 
-def test_link_loss_raises_link_error() -> None:
-    unit = FakeLiberty(drop_after_polls=5)
+def test_link_loss_raises_link_error(model: str) -> None:
+    unit = FakeLiberty(tag=MODEL_TAGS[model], drop_after_polls=5)
     try:
         with LibertyDriver(unit.url, rate_hz=50.0, **FAST) as d:
             got = 0
@@ -445,8 +482,8 @@ def test_link_loss_raises_link_error() -> None:
         unit.close()
 
 
-def test_unit_restart_raises_link_error() -> None:
-    unit = FakeLiberty(banner_after_polls=3)
+def test_unit_restart_raises_link_error(model: str) -> None:
+    unit = FakeLiberty(tag=MODEL_TAGS[model], banner_after_polls=3)
     try:
         with LibertyDriver(unit.url, rate_hz=50.0, **FAST) as d, pytest.raises(LinkError, match="restarted"):
             for _ in range(200):
@@ -474,12 +511,13 @@ def test_no_answer_at_all_is_device_error() -> None:
 virtual_server = pytest.importorskip("devices.virtual.server")
 
 
-def test_against_virtual_liberty_over_tcp() -> None:
+def test_against_virtual_liberty_over_tcp(model: str) -> None:
     with (
-        virtual_server.VirtualLibertyServer() as srv,
+        virtual_server.VirtualLibertyServer(model=model) as srv,
         LibertyDriver(srv.url, settle_s=0.1, command_gap_s=0.01) as d,
     ):
         assert "LIBERTY" in d.identity
+        assert d.frame_tag == MODEL_TAGS[model]
         batch = read_n(d, 30)
         assert set(batch.station.tolist()) == {1, 2, 3}
         assert np.all(np.isfinite(batch.xyz_cm)) and np.all(np.diff(batch.t_s) >= 0)
@@ -487,9 +525,9 @@ def test_against_virtual_liberty_over_tcp() -> None:
         assert np.all(np.abs(batch.xyz_cm) < 200)
 
 
-def test_against_virtual_liberty_continuous_over_virtual_url() -> None:
+def test_against_virtual_liberty_continuous_over_virtual_url(model: str) -> None:
     with LibertyDriver(
-        "virtual://bottle?speed=1&seed=1", continuous_hz=240, settle_s=0.1, command_gap_s=0.01
+        f"virtual://bottle?speed=1&seed=1&model={model}", continuous_hz=240, settle_s=0.1, command_gap_s=0.01
     ) as d:
         batch = read_n(d, 3 * 120)
         assert d.missed_frames == 0
@@ -498,11 +536,11 @@ def test_against_virtual_liberty_continuous_over_virtual_url() -> None:
             assert np.all(np.diff(frames) == 1)
 
 
-def test_against_virtual_liberty_with_line_faults() -> None:
+def test_against_virtual_liberty_with_line_faults(model: str) -> None:
     from devices.virtual.device import Faults
 
     faults = Faults(garbage_rate=0.05, truncate_rate=0.03, gap_rate=0.02, flag_rate=0.05)
-    with virtual_server.VirtualLibertyServer(faults=faults, seed=5, speed=1.0) as srv:
+    with virtual_server.VirtualLibertyServer(faults=faults, seed=5, speed=1.0, model=model) as srv:
         with LibertyDriver(srv.url, continuous_hz=240, settle_s=0.1, command_gap_s=0.01) as d:
             batch = read_n(d, 3 * 240)
             events = d.events()
@@ -549,3 +587,112 @@ def test_virtual_record_encoder_agrees_with_our_decoder(binary: bool) -> None:
     assert r.euler_ext == pytest.approx(v.euler, abs=1e-4)
     assert r.quaternion == pytest.approx(v.quat, abs=1e-5)
     assert (r.timestamp_ms, r.frame, r.stylus, r.distortion, r.sync) == (1234, 99, 1, 2, 0)
+
+
+# --------------------------------------------------------------------------- section 7 in the field
+
+
+def test_unit_facts_and_tip_offsets_are_recorded(model: str) -> None:
+    # a stylus on station 2 carries factory tip offsets (inches) and reports them in cm after U1
+    unit = FakeLiberty(
+        tag=MODEL_TAGS[model],
+        whoami="Polhemus LIBERTY HST\r\n3 Stations\r\n\r\nMain Firmware Version 4.2.1\r\n",
+        tip_offsets_in={2: (2.523, 0.004, 0.03)},
+    )
+    try:
+        with LibertyDriver(unit.url, **FAST) as d:
+            events = d.events()
+    finally:
+        unit.close()
+    assert d.frame_tag == MODEL_TAGS[model]
+    assert d.tip_offsets[1] == (0.0, 0.0, 0.0)
+    assert d.tip_offsets[2] == pytest.approx((6.40842, 0.01016, 0.0762), abs=1e-4)
+    warnings = [e.message for e in events if e.kind == "warning" and "tip offsets" in e.message]
+    assert len(warnings) == 1 and "station 2" in warnings[0] and "stylus" in warnings[0]
+    [configured] = [e for e in events if e.kind == "configured"]
+    assert configured.data["frame_tag"] == MODEL_TAGS[model].decode()
+    assert configured.data["unit_model"] == "Polhemus LIBERTY HST"
+    assert configured.data["unit_stations"] == 3
+    assert configured.data["unit_firmware"] == ["Main Firmware Version 4.2.1"]
+    assert configured.data["tip_offset_stations"] == [1, 2, 3]
+    assert configured.data["tip_offsets_cm"][1] == pytest.approx([6.40842, 0.01016, 0.0762], abs=1e-4)
+
+
+def test_mute_unit_is_reported_then_taken_as_a_lost_link(model: str) -> None:
+    unit = FakeLiberty(tag=MODEL_TAGS[model], mute=True)
+    try:
+        with LibertyDriver(unit.url, rate_hz=20.0, stall_s=0.4, give_up_s=5.0, **FAST) as d:
+            t0 = time.monotonic()
+            stalled_at = None
+            with pytest.raises(LinkError, match=r"no record from .* last heard: nothing since the set-up"):
+                for _ in range(100):
+                    d.read(0.1)
+                    if stalled_at is None and any(e.kind == "stalled" for e in d.events()):
+                        stalled_at = time.monotonic() - t0
+            lost_at = time.monotonic() - t0
+    finally:
+        unit.close()
+    assert stalled_at is not None and 0.4 <= stalled_at < 0.4 + 0.3
+    assert 0.8 <= lost_at < 0.8 + 0.3
+
+
+def test_stalled_continuous_output_is_restarted(model: str) -> None:
+    url = f"virtual://bottle?speed=1&model={model}&faults=stall=1"
+    with LibertyDriver(url, continuous_hz=240, stall_s=0.3, give_up_s=5.0, **FAST) as d:
+        kinds: list[str] = []
+        n = 0
+        end = time.monotonic() + 6.0
+        while "recovered" not in kinds or n < 600:
+            assert time.monotonic() < end, f"kinds {kinds}, {n} samples"
+            b = d.read(0.1)
+            n += 0 if b is None else len(b)
+            kinds += [e.kind for e in d.events()]
+        stalled = kinds.index("stalled")
+        assert "recovered" in kinds[stalled:]
+
+
+def test_unknown_frame_tag_is_reported_once_a_second_and_diagnosed() -> None:
+    unit = FakeLiberty(tag=b"XQ")  # a tag outside the family: nothing decodes
+    try:
+        with LibertyDriver(unit.url, continuous_hz=240, stall_s=10.0, give_up_s=20.0, **FAST) as d:
+            events = []
+            end = time.monotonic() + 3.0
+            while time.monotonic() < end:
+                assert d.read(0.1) is None
+                events += d.events()
+    finally:
+        unit.close()
+    skipped = [e for e in events if e.kind == "skipped_bytes"]
+    assert 2 <= len(skipped) <= 4  # about 3 s of streaming, at most one report a second
+    assert all(e.data["first_hex"].startswith("58 51") for e in skipped[1:])
+    [diagnosis] = [e for e in events if e.kind == "diagnosis"]
+    assert "another frame tag" in diagnosis.message and "b'XQ'" in diagnosis.message
+
+
+def test_likely_cause_in_plain_words() -> None:
+    from devices.driver import likely_cause
+
+    ascii_records = b"01    16.082   -0.387    0.713 \r\n02    16.082   -0.387    0.713 \r\n" * 4
+    assert "ASCII mode" in likely_cause(ascii_records, 34)
+    frames = b"".join(b"ZZ" + bytes([st, 0x43, 0, 0, 26, 0]) + bytes(range(100, 126)) for st in (1, 2, 3) * 3)
+    assert "another frame tag" in likely_cause(frames, 34) and "every 34 bytes" in likely_cause(frames, 34)
+    noise = bytes(np.random.default_rng(0).integers(0, 256, 400, dtype=np.uint8))
+    assert "baud rate" in likely_cause(noise, 34)
+
+
+def test_unit_with_echo_on_and_more_sensors_than_used(model: str) -> None:
+    import serial
+
+    from devices import urlhandler
+
+    urlhandler.register()
+    url = f"virtual://bottle?model={model}&stations=1,2,3,4&unit=echo-{model}"
+    left = serial.serial_for_url(url)
+    left.write(b"\x051\r")  # another program left echo on
+    left.close()
+    with LibertyDriver(url, stations=(1, 3), **FAST) as d:
+        batch = read_n(d, 20)
+        events = d.events()
+    assert set(batch.station.tolist()) == {1, 3}
+    assert d.frame_tag == MODEL_TAGS[model]
+    assert not any(e.kind == "skipped_bytes" and e.data["count"] > 64 for e in events)

@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 from devices.errors import ProtocolError
 from devices.protocol import (
     BANNER,
+    FRAME_TAGS,
     OUTPUT_ITEMS,
     Banner,
     LibertyDecoder,
@@ -27,6 +28,8 @@ from devices.protocol import (
     encode_reply,
     is_liberty_identity,
     parse_station_map,
+    parse_tip_offset,
+    parse_whoami,
     record_size,
 )
 
@@ -327,16 +330,25 @@ garbage = st.one_of(
 fault = st.sampled_from(["none", "none", "garbage", "truncate", "delete"])
 
 
+def tag_garbage(tag: bytes) -> st.SearchStrategy[bytes]:
+    """Garbage, including starts of frames with this unit's tag."""
+    return st.one_of(garbage, st.sampled_from([tag, tag[:1], tag + b"\x01", tag + b"\x01C\x00\x00"]))
+
+
 @st.composite
-def damaged_streams(draw: st.DrawFn, items: list[int]) -> tuple[bytes, list[LibertyRecord]]:
-    """A stream of records with faults, and the untouched records that must come out."""
+def damaged_streams(
+    draw: st.DrawFn, items: list[int], tag: bytes = b"LY"
+) -> tuple[bytes, list[LibertyRecord]]:
+    """A stream of records framed with `tag`, with faults, and the untouched records that must
+    come out."""
+    garbage = tag_garbage(tag)
     n = draw(st.integers(1, 40))
     out = bytearray()
     expected: list[LibertyRecord] = []
     previous_damaged = False
     for _ in range(n):
         r = draw(records())
-        data = encode_record(r, items)
+        data = encode_record(r, items, tag=tag)
         # after a damaged record the next one starts directly (that is what trap 1 relies on);
         # truncated-then-garbage is indistinguishable from a record without a checksum
         f = "none" if previous_damaged else draw(fault)
@@ -353,7 +365,7 @@ def damaged_streams(draw: st.DrawFn, items: list[int]) -> tuple[bytes, list[Libe
         if not previous_damaged:
             expected.append(r)
     last = draw(records())
-    out += encode_record(last, items)
+    out += encode_record(last, items, tag=tag)
     expected.append(last)
     if draw(st.booleans()):
         out += draw(garbage)
@@ -362,9 +374,11 @@ def damaged_streams(draw: st.DrawFn, items: list[int]) -> tuple[bytes, list[Libe
 
 def check_damaged_binary_stream(data: st.DataObject) -> None:
     items = data.draw(st.sampled_from([[2, 7, 8, 9, 11, 1], [2, 7, 8, 9, 11]]))
-    stream, expected = data.draw(damaged_streams(items))
+    tag = data.draw(st.sampled_from(sorted(FRAME_TAGS)))
+    stream, expected = data.draw(damaged_streams(items, tag))
     cuts = data.draw(st.lists(st.integers(1, 64), min_size=1, max_size=20))
-    dec = LibertyDecoder(items)
+    # the whole family (before the tag is learned) or just the learned tag: the same recall
+    dec = LibertyDecoder(items, tags=data.draw(st.sampled_from([None, (tag,)])))
     out: list[object] = []
     i = 0
     k = 0
@@ -471,3 +485,99 @@ def test_truncated_record_completed_by_garbage_is_rejected_by_its_crlf() -> None
         dec = LibertyDecoder(ITEMS)
         out = dec.feed(a[:-cut] + bytes(range(0x90, 0x90 + cut)) + b)  # garbage fills the gap
         assert records_of(out) == [rec(2)], cut
+
+
+# --------------------------------------------------------------------------- section 7: the family
+
+
+@pytest.mark.parametrize("tag", sorted(FRAME_TAGS))
+def test_every_family_tag_decodes_and_is_learned(tag: bytes) -> None:
+    frames = encode_record(rec(7), ITEMS, tag=tag) + encode_reply(0, 0x15, 0, b"\x07\x00\x07\x00", tag=tag)
+    dec = LibertyDecoder(ITEMS)
+    out = dec.feed(frames)
+    assert records_of(out) == [rec(7)]
+    assert [x.tag for x in out if isinstance(x, Reply)] == [tag]
+    assert dec.tag == tag and dec.tags_seen == {tag: 2} and dec.skipped_bytes == 0
+
+
+def test_a_decoder_told_its_tag_skips_other_tags() -> None:
+    stream = encode_record(rec(1), ITEMS, tag=b"AP") + encode_record(rec(2), ITEMS)
+    dec = LibertyDecoder(ITEMS, tags=(b"AP",))
+    assert records_of(dec.feed(stream)) == [rec(1)]
+    assert dec.skipped_bytes == record_size(ITEMS)
+    with pytest.raises(ProtocolError, match="frame tag"):
+        LibertyDecoder(ITEMS, tags=(b"XX",))
+    with pytest.raises(ProtocolError, match="frame tag"):
+        encode_record(rec(1), ITEMS, tag=b"ZZ")
+
+
+def test_skipped_sample_holds_the_first_skipped_bytes() -> None:
+    dec = LibertyDecoder(ITEMS)
+    junk = bytes(range(0x80, 0x80 + 40))
+    dec.feed(junk + encode_record(rec(3), ITEMS))
+    assert dec.skipped_bytes == 40
+    assert dec.take_skipped_sample() == junk[: LibertyDecoder.SKIP_SAMPLE]
+    assert dec.take_skipped_sample() == b""
+
+
+WHOAMI_MANUAL = (
+    "Polhemus LIBERTY HST\r\n4 Stations\r\n\r\nBoot Loader Firmware Version 1.108\r\n"
+    "Main Firmware Version 4.2.1\r\nDSP Firmware Version 2.003\r\n"
+)
+
+
+def test_whoami_ascii_and_binary_any_length() -> None:
+    a = parse_whoami(WHOAMI_MANUAL.encode(), binary=False)
+    assert (a.model, a.stations, a.sensor_count) == ("Polhemus LIBERTY HST", 4, None)
+    assert a.firmware == (
+        "Boot Loader Firmware Version 1.108",
+        "Main Firmware Version 4.2.1",
+        "DSP Firmware Version 2.003",
+    )
+    long_text = WHOAMI_MANUAL + "x" * 300 + "\r\n"  # firmware differs in length: never a fixed read
+    b = parse_whoami(b"\x08\x00\x00" + long_text.encode(), binary=True)
+    assert (b.model, b.stations, b.sensor_count, b.tracker_type) == ("Polhemus LIBERTY HST", 4, 8, 0)
+    assert b.text.startswith("Polhemus") and b.is_liberty
+    # no station line: the binary prefix gives the count; the name is matched in any case
+    c = parse_whoami(b"\x03\x00\x00polhemus liberty\r\n", binary=True)
+    assert (c.model, c.stations, c.is_liberty) == ("polhemus liberty", 3, True)
+    assert not parse_whoami(b"Polhemus FASTRAK\r\n", binary=False).is_liberty
+
+
+def test_tip_offset_answers() -> None:
+    binary = Reply(2, ord("N"), 0, struct.pack("<3f", 6.40842, 0.01016, 0.0762))
+    assert parse_tip_offset(binary) == pytest.approx((6.40842, 0.01016, 0.0762), abs=1e-6)
+    ascii_ = Reply(2, ord("N"), 0, b"   2.523,   0.004,   0.030", "ascii")
+    assert parse_tip_offset(ascii_) == pytest.approx((2.523, 0.004, 0.03))
+    with pytest.raises(ProtocolError, match="three numbers"):
+        parse_tip_offset(Reply(2, ord("N"), 0, b"oops", "ascii"))
+    with pytest.raises(ProtocolError, match="12 bytes"):
+        parse_tip_offset(Reply(2, ord("N"), 0, b"\x00" * 8))
+
+
+def test_ascii_record_header_with_the_command_letter() -> None:
+    items = [2, 1]
+    dec = LibertyDecoder(items, "ascii")
+    out = dec.feed(b"01P    1.000    2.000    3.000 \r\n02Pu   4.000    5.000    6.000 \r\n")
+    got = records_of(out)
+    assert [(r.station, r.error, r.position) for r in got] == [
+        (1, 0, (1.0, 2.0, 3.0)),
+        (2, ord("u"), (4.0, 5.0, 6.0)),
+    ]
+
+
+def test_ascii_direction_cosines_span_three_rows() -> None:
+    items = [2, 6, 9, 1]
+    r = LibertyRecord(
+        station=4,
+        position=(1.0, -2.0, 3.5),
+        direction_cosines=(1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 1.0, 0.0),
+        frame=12,
+    )
+    data = encode_record(r, items, "ascii")
+    assert data.count(b"\r\n") == 4
+    dec = LibertyDecoder(items, "ascii")
+    out: list[object] = []
+    for i in range(len(data) * 2):  # byte by byte: a record split across reads and rows
+        out += dec.feed((data * 2)[i : i + 1])
+    assert records_of(out) == [r, r] and dec.skipped_bytes == 0

@@ -138,12 +138,13 @@ def test_queries_answered_in_ascii_and_binary(dev: VirtualLiberty) -> None:
     dev.write(b"\x16\r")
     who = drain(dev)
     assert who.startswith(b"00v  Polhemus LIBERTY") and who.count(b"\r\n") >= 3
-    assert b"3 sensors" in who and b"firmware" in who.lower()
+    assert b"3 Stations" in who and b"firmware" in who.lower()
     dev.write(b"F1\r\x150\rO2\r\x16\rU\r")
     recs = split_binary(drain(dev))
     assert recs[0] == (0, 0x15, 0, struct.pack("<I", (0b111 << 16) | 0b111))
     assert recs[1] == (2, ord("O"), 0, struct.pack("<3i", 2, 4, 1))
-    assert recs[2][:3] == (0, 0x16, 0) and recs[2][3].startswith(b"Polhemus LIBERTY")
+    # a binary WhoAmI body: sensor count, tracker type 0 (Liberty), reserved, then the text
+    assert recs[2][:3] == (0, 0x16, 0) and recs[2][3].startswith(b"\x03\x00\x00Polhemus LIBERTY")
     assert recs[3] == (0, ord("U"), 0, struct.pack("<i", 0))
 
 

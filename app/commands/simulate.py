@@ -13,7 +13,7 @@ import threading
 from types import FrameType
 
 from app.config import ConfigError
-from devices.virtual.device import Faults
+from devices.virtual.device import MODELS, Faults
 from devices.virtual.objects import OBJECTS
 from devices.virtual.server import VirtualLibertyServer
 
@@ -68,8 +68,15 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[
     p.add_argument(
         "--faults",
         default="",
-        help="comma list of garbage,truncate,gaps,drop,flags (NAME=VALUE to set a rate, "
-        "or the drop time in simulated seconds)",
+        help="comma list of garbage,truncate,gaps,drop,flags,mute,stall (NAME=VALUE to set a rate, "
+        "or the drop / stall time in simulated seconds)",
+    )
+    p.add_argument(
+        "--model",
+        default="standard",
+        choices=sorted(MODELS),
+        help="the unit: standard (frames tagged LY) or hst (a LIBERTY HST, frames tagged with the "
+        "manual's 0x5041, the bytes AP)",
     )
     p.set_defaults(run=run)
 
@@ -92,6 +99,7 @@ def run(args: argparse.Namespace) -> int:
         reference_station=reference,
         contact=args.contact,
         faults=Faults.parse(args.faults),
+        model=args.model,
     )
     log.info("virtual Liberty: %r", server.device)
     log.info("virtual Liberty listening; open %s (Ctrl-C stops)", server.url)

@@ -2,7 +2,8 @@
 
 Options: speed, seed, moving (0/1), contact (0/1), reference (station, 0 = none; 4 by default
 when moving), stations (1,2,3), noise (cm), faults (garbage,truncate,gaps,drop,flags[=value]),
-banner (0/1), unit (a name: reopening the same unit reaches the same device, state kept).
+banner (0/1), model (standard, hst: the frame tag of its binary output), unit (a name: reopening the
+same unit reaches the same device, state kept).
 """
 
 from __future__ import annotations
@@ -64,6 +65,8 @@ def parse_url(url: str) -> tuple[dict[str, Any], str | None]:
                 kw["stations"] = tuple(int(s) for s in value.split(",") if s.strip())
             elif name == "faults":
                 kw["faults"] = Faults.parse(value)
+            elif name == "model":
+                kw["model"] = value
             elif name == "unit":
                 unit = value
             else:
@@ -72,7 +75,7 @@ def parse_url(url: str) -> tuple[dict[str, Any], str | None]:
             raise ValueError(
                 f"virtual URL {url!r}: option {name}={value!r}: {err}; expected options speed, seed, "
                 "noise, moving, contact, banner, reference, stations, glove, pivot, pivot_deg, stylus, "
-                "faults, unit"
+                "faults, model, unit"
             ) from None
     if reference is None and kw.get("moving"):
         reference = 4

@@ -50,6 +50,12 @@ _RUNTIME_FLAGS = b"adgu"  # source failure on X, on Z, on XYZ; outside the compe
 # bytes per output item 0-12 in a binary record, and typically in an ASCII one
 _BINARY_SIZE = (1, 2, 12, 12, 12, 12, 36, 16, 4, 4, 4, 4, 4)
 _ASCII_SIZE = (1, 2, 27, 33, 27, 33, 81, 36, 11, 11, 3, 3, 3)
+#: Unit models: the frame tag of their binary output (section 7; the HST's is the manual's 0x5041,
+#: little-endian) and the first line of their WhoAmI, which the manual prints the same for both.
+MODELS: dict[str, tuple[bytes, str]] = {
+    "standard": (b"LY", "Polhemus LIBERTY HST"),
+    "hst": (b"AP", "Polhemus LIBERTY HST"),
+}
 
 
 @dataclass(frozen=True)
@@ -59,7 +65,9 @@ class Faults:
     garbage_rate: random bytes (1-8) before a record. truncate_rate: a record cut short.
     gap_rate: a continuous cycle skipped (the frame count jumps). flag_rate: a runtime error flag
     in the record's error byte. drop_after_s: the TCP server (and the virtual:// port) drops the
-    connection after this many simulated seconds of each connection.
+    connection after this many simulated seconds of each connection. mute: the unit answers its
+    set-up but never sends a record. stall_after_s: continuous output stops after this many
+    simulated seconds of streaming, until the host sends `C` again.
     """
 
     garbage_rate: float = 0.0
@@ -67,6 +75,8 @@ class Faults:
     gap_rate: float = 0.0
     flag_rate: float = 0.0
     drop_after_s: float | None = None
+    mute: bool = False
+    stall_after_s: float | None = None
 
     #: what each fault name switches on, for `parse`
     DEFAULTS: ClassVar[dict[str, float]] = {
@@ -75,6 +85,8 @@ class Faults:
         "gaps": 0.01,
         "flags": 0.01,
         "drop": 10.0,
+        "mute": 1.0,
+        "stall": 5.0,
     }
     _FIELD: ClassVar[dict[str, str]] = {
         "garbage": "garbage_rate",
@@ -82,6 +94,8 @@ class Faults:
         "gaps": "gap_rate",
         "flags": "flag_rate",
         "drop": "drop_after_s",
+        "mute": "mute",
+        "stall": "stall_after_s",
     }
 
     def __post_init__(self) -> None:
@@ -91,11 +105,13 @@ class Faults:
                 raise ConfigurationError(f"fault {f} is {v!r}, expected a probability 0..1")
         if self.drop_after_s is not None and not self.drop_after_s > 0:
             raise ConfigurationError(f"fault drop_after_s is {self.drop_after_s!r}, expected > 0")
+        if self.stall_after_s is not None and not self.stall_after_s > 0:
+            raise ConfigurationError(f"fault stall_after_s is {self.stall_after_s!r}, expected > 0")
 
     @classmethod
     def parse(cls, text: str | None) -> Faults:
         """Faults from "garbage,truncate=0.02,gaps,drop=5,flags" (a name alone takes its default)."""
-        kw: dict[str, float] = {}
+        kw: dict[str, float | bool] = {}
         for part in (text or "").replace("+", ",").split(","):
             part = part.strip().lower()
             if not part or part == "none":
@@ -106,7 +122,8 @@ class Faults:
                     f"fault {name!r} is not known, expected some of {', '.join(cls.DEFAULTS)}"
                 )
             try:
-                kw[cls._FIELD[name]] = float(value) if value else cls.DEFAULTS[name]
+                v = float(value) if value else cls.DEFAULTS[name]
+                kw[cls._FIELD[name]] = bool(v) if name == "mute" else v
             except ValueError:
                 raise ConfigurationError(f"fault {part!r}: {value!r} is not a number") from None
         return cls(**kw)
@@ -131,6 +148,7 @@ class DeviceStats:
     flagged: int = 0
     commands: int = 0
     errors: int = 0
+    stalls: int = 0
 
 
 class VirtualLiberty:
@@ -171,6 +189,7 @@ class VirtualLiberty:
         faults: Faults | None = None,
         banner: bool = True,
         poll_hz: float | None = None,
+        model: str = "standard",
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         if not (isinstance(speed, int | float) and math.isfinite(speed) and speed > 0):
@@ -183,6 +202,10 @@ class VirtualLiberty:
             raise ConfigurationError(
                 f"noise_cm {noise_cm!r} / orientation_noise_deg {orientation_noise_deg!r}, expected >= 0"
             )
+        if model not in MODELS:
+            raise ConfigurationError(f"model {model!r}, expected one of {', '.join(MODELS)}")
+        self.model = model
+        self.tag, self.model_line = MODELS[model]
         self.object: KnownObject = get_object(object_name)
         self.exploration: Exploration = exploration(self.object, seed=seed, stations=stations)
         fingers = self.exploration.stations
@@ -267,6 +290,7 @@ class VirtualLiberty:
         if self.glove.stylus_station is not None:
             st = self.glove.stylus_station
             self.tip_offsets_cm[st] = self.glove.tip_offset_cm(st)
+        self._stream_started = now
         self._restart_session(now)
         self._line.clear()
         if self._banner:
@@ -383,7 +407,14 @@ class VirtualLiberty:
             self._power_up(now)
         if not self.continuous:
             return
-        last = self._frame_at(now)
+        stall_at = None
+        if self.faults.stall_after_s is not None:
+            stall_at = self._stream_started + self.faults.stall_after_s
+        last = self._frame_at(now if stall_at is None else min(now, stall_at))
+        if stall_at is not None and now >= stall_at:
+            # the stall fault: continuous output stops (after the cycles due by then) until `C`
+            self.continuous = False
+            self.stats.stalls += 1
         if last < self._next_frame:
             return
         frames = np.arange(self._next_frame, last + 1)
@@ -450,7 +481,7 @@ class VirtualLiberty:
         """Append one record per active station for each cycle (frames (F,), sim times (F,),
         serial numbers (F,))."""
         stations = [st for st in sorted(self.active) if st in self.detected]
-        if not stations:
+        if not stations or self.faults.mute:
             return
         t_sess = t_sim - self._q0
         truth = self.truth_at(t_sess)
@@ -513,7 +544,7 @@ class VirtualLiberty:
         if rng is not None and f.flag_rate > 0 and rng.random() < f.flag_rate:
             error = int(rng.choice(np.frombuffer(_RUNTIME_FLAGS, dtype=np.uint8)))
             self.stats.flagged += 1
-        rec = encode_record(station, command, error, self.items[station], v, self.binary)
+        rec = encode_record(station, command, error, self.items[station], v, self.binary, self.tag)
         if rng is not None and f.garbage_rate > 0 and rng.random() < f.garbage_rate:
             junk = rng.integers(0, 256, size=int(rng.integers(1, 9)), dtype=np.uint8)
             self._out += junk.tobytes()
@@ -554,7 +585,7 @@ class VirtualLiberty:
         """A query answer: ASCII `SScE ` header + text + CR LF, or a binary header + body."""
         if self.binary:
             cmd = next(k for k, v in _CONTROL.items() if v == letter) if ctrl else ord(letter)
-            self._out += _binary_header(station, cmd, 0, len(body)) + body
+            self._out += _binary_header(station, cmd, 0, len(body), self.tag) + body
         else:
             c = letter.lower() if ctrl else letter.upper()
             self._out += f"{station:02d}{c}  {text}\r\n".encode("ascii")
@@ -564,7 +595,7 @@ class VirtualLiberty:
         text = ERROR_TEXT.get(code, "Error").encode("ascii")
         if self.binary:
             cmd = command[0] if command else 0x0D
-            self._out += _binary_header(station, cmd, code, len(text)) + text
+            self._out += _binary_header(station, cmd, code, len(text), self.tag) + text
         else:
             self._out += text + b"\r\n"
 
@@ -729,6 +760,7 @@ class VirtualLiberty:
             return 5
         if not self.continuous:
             self.continuous = True
+            self._stream_started = now
             # with a sample clock the stream continues from the newest sample, not from the moment
             # the command happened to arrive
             start = now if self.poll_hz is None else self._sample_t
@@ -780,7 +812,9 @@ class VirtualLiberty:
 
     def _h_ctrl_v(self, args: list[str], now: float) -> int:
         text = self.whoami()
-        self._reply("V", True, 0, text.rstrip("\r\n"), text.encode("ascii"))
+        # a binary answer starts with sensor count, tracker type (0 = Liberty) and a reserved byte
+        prefix = bytes([len(self.detected), 0, 0])
+        self._reply("V", True, 0, text.rstrip("\r\n"), prefix + text.encode("ascii"))
         return 0
 
     def _h_ctrl_e(self, args: list[str], now: float) -> int:
@@ -823,18 +857,20 @@ class VirtualLiberty:
     }
 
     def whoami(self) -> str:
-        """The WhoAmI (^V) text: several CR LF lines starting `Polhemus LIBERTY`."""
+        """The WhoAmI (^V) text as the manual prints it: the model line, `N Stations`, a blank
+        line and the firmware version lines."""
         return (
-            f"Polhemus LIBERTY 16-station system, {len(self.detected)} sensors detected\r\n"
-            f"Stations: {' '.join(str(s) for s in self.detected)}\r\n"
-            "Boot loader firmware version 1.0.2\r\n"
-            "Main firmware version 3.0.7 (graspmap virtual Liberty)\r\n"
-            "DSP firmware version 2.5.1\r\n"
+            f"{self.model_line}\r\n"
+            f"{len(self.detected)} Stations\r\n"
+            "\r\n"
+            "Boot Loader Firmware Version 1.0.2\r\n"
+            "Main Firmware Version 3.0.7 (graspmap virtual Liberty)\r\n"
+            "DSP Firmware Version 2.5.1\r\n"
         )
 
     def __repr__(self) -> str:
         return (
-            f"<VirtualLiberty {self.object.name} speed={self.speed:g} seed={self.seed} "
+            f"<VirtualLiberty {self.model} {self.object.name} speed={self.speed:g} seed={self.seed} "
             f"stations={self.detected} faults={self.faults.describe()}>"
         )
 
@@ -856,14 +892,20 @@ class _ItemValues:
     sync: int
 
 
-def _binary_header(station: int, command: int, error: int, size: int) -> bytes:
-    return b"LY" + bytes([station & 0xFF, command & 0xFF, error & 0xFF, 0]) + struct.pack("<h", size)
+def _binary_header(station: int, command: int, error: int, size: int, tag: bytes = b"LY") -> bytes:
+    return tag + bytes([station & 0xFF, command & 0xFF, error & 0xFF, 0]) + struct.pack("<h", size)
 
 
 def encode_record(
-    station: int, command: int, error: int, items: Sequence[int], v: _ItemValues, binary: bool
+    station: int,
+    command: int,
+    error: int,
+    items: Sequence[int],
+    v: _ItemValues,
+    binary: bool,
+    tag: bytes = b"LY",
 ) -> bytes:
-    """One station's record in the binary (section 3) or ASCII (section 4) layout."""
+    """One station's record in the binary (section 3, framed with `tag`) or ASCII (section 4) layout."""
     quat, dircos = v.quat, v.dircos
     if binary:
         body = bytearray()
@@ -890,7 +932,7 @@ def encode_record(
                 body += struct.pack("<i", v.distortion)
             elif it == 12:
                 body += struct.pack("<i", v.sync)
-        return _binary_header(station, command, error, len(body)) + bytes(body)
+        return _binary_header(station, command, error, len(body), tag) + bytes(body)
     parts = [f"{station:02d}{' ' if error == 0 else chr(error)} "]
     for it in items:
         if it == 0:
@@ -929,4 +971,4 @@ def _small_rotations(v: np.ndarray) -> np.ndarray:
     return np.eye(3) + s * kx + (1.0 - c) * (kx @ kx)
 
 
-__all__ = ["BANNER", "DeviceStats", "Faults", "VirtualLiberty", "encode_record"]
+__all__ = ["BANNER", "MODELS", "DeviceStats", "Faults", "VirtualLiberty", "encode_record"]
