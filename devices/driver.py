@@ -49,6 +49,7 @@ NO_BAUD_SCHEMES = frozenset({"socket", "loop", "virtual"})
 CONTINUOUS_RATES = {120: 3, 240: 4}  # R3 / R4
 DEFAULT_UPDATE_HZ = 240.0  # the unit's rate after power-up (frame count step in polled mode)
 STAR_REPLY_WAIT_S = 0.15  # how long to wait for a unit to reject `*` as a station
+SETTLE_QUIET_S = 0.1  # after the recovery `P`: silence this long once bytes came ends the settle
 SKIPPED_REPORT_S = 1.0  # skipped bytes are reported at most this often
 DIAGNOSE_S = 2.0  # nearly all bytes skipped for this long while records are expected: say why
 DIAGNOSE_SKIPPED = 0.9  # "nearly all": this fraction of the bytes read
@@ -402,8 +403,7 @@ class LibertyDriver:
         self._whoami()
         self._set("F", 1, essential=True)  # binary output
         self._set("U", 1, essential=True)  # centimetres
-        self._set_every_station("O", *self.items)
-        self._set_every_station("H", *self.hemisphere)
+        self._set_every_station(("O", self.items), ("H", self.hemisphere))
         self._activate_stations()
         self._read_tip_offsets()
         if self.continuous_hz:
@@ -455,9 +455,13 @@ class LibertyDriver:
             self._next_poll = time.monotonic()
 
     def _recover(self) -> None:
-        """Section 6: P stops streaming, settle, discard; a bare CR must draw an error reply."""
+        """Section 6: P stops streaming, settle, discard; a bare CR must draw an error reply.
+
+        The settle ends early once the unit has answered and then been quiet for a while: `P`
+        stops a stream, or draws one polled cycle, so an answer followed by silence is drained.
+        """
         self._write(POLL)
-        self._read_until(self.settle_s)
+        self._read_until(self.settle_s, quiet_s=min(SETTLE_QUIET_S, self.settle_s))
         self._write(encode_command(""))
         answer = self._read_until(self.timeout_s, quiet_s=min(0.1, self.timeout_s))
         if not answer:
@@ -564,16 +568,30 @@ class LibertyDriver:
                 raise ConfigurationError(message)
             self._event("warning", message)
 
-    def _set_every_station(self, command: str, *params: object) -> None:
-        """`<cmd>*,...` for all stations; a unit that rejects `*` gets one command per station."""
-        try:
-            # listen a little longer than for other set commands: an error reply is the only
-            # sign that this unit does not take `*`
-            self._set(
-                command, "*", *params, essential=True, wait_s=max(self.command_gap_s, STAR_REPLY_WAIT_S)
+    def _set_every_station(self, *settings: tuple[str, Sequence[object]]) -> None:
+        """`<cmd>*,...` for all stations, for each (command, params); a unit that rejects `*` gets
+        one command per station. The commands go out together and share one wait: listening a
+        little longer than after other set commands, since an error reply is the only sign that
+        this unit does not take `*` (binary error replies name their command)."""
+        sent = []
+        for command, params in settings:
+            data = encode_command(command, "*", *params)
+            self._write(data)
+            sent.append(data)
+        got = self._read_until(max(self.command_gap_s, STAR_REPLY_WAIT_S))
+        errors = [r for r in _replies(got) if r.is_error]
+        names = {c for c, _ in settings}
+        for (command, params), data in zip(settings, sent, strict=True):
+            # an error reply that names none of these commands could be about any of them
+            mine = [r for r in errors if r.answers(command) or not any(r.answers(c) for c in names)]
+            if not mine:
+                continue
+            r = mine[0]
+            self._event(
+                "warning",
+                f"the unit rejected {data!r}: {r.text or '(no text)'} ({describe_error(r.error)}); "
+                f"sending {command} station by station instead",
             )
-        except ConfigurationError as err:
-            self._event("warning", f"{err}; sending {command} station by station instead")
             for st in self.stations:
                 self._set(command, st, *params, essential=True)
 
