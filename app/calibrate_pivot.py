@@ -169,15 +169,9 @@ def load_recorded(path: Path, station: int) -> tuple[np.ndarray, np.ndarray | No
 
 def config_table(path: Path) -> str:
     """Where offsets go in `path`: `config.tip_offset_cm` in a session.toml-style file, else top level."""
-    import tomllib
+    from app.toml_merge import config_table as table_in
 
-    if not path.exists():
-        return "tip_offset_cm"
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"config file {path} is not valid TOML: {err}") from None
-    return "config.tip_offset_cm" if isinstance(data.get("config"), dict) else "tip_offset_cm"
+    return table_in(path, "tip_offset_cm")
 
 
 def result_lines(station: int, res: PivotResult, seconds: float | None) -> list[str]:

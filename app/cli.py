@@ -22,6 +22,7 @@ COMMANDS: tuple[str, ...] = (
     "simulate",
     "view",
     "map",
+    "calibrate",
     "evaluate",
     "calibrate",
     "bench",

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from devices.io.toml import to_toml
+from mapping.workspace import Workspace
 
 
 class ConfigError(ValueError):
@@ -31,8 +32,10 @@ DEFAULT_FINGERS: dict[int, str] = {1: "thumb", 2: "index", 3: "middle"}
 class ExperimentConfig:
     """Every parameter of an experiment.
 
-    Workspace: a cube of `side_cm` whose minimum corner is `origin_cm` in the tracker frame (axes
-    parallel to the tracker's), cut into cells of `cell_cm`.
+    Workspace: a cube of `side_cm` cut into cells of `cell_cm`, either axis-aligned with the tracker
+    with its minimum corner at `origin_cm`, or standing on the table `table_normal` /
+    `table_point_cm` found by `graspmap calibrate workspace` (then `origin_cm` is not used); see
+    `workspace()`.
     """
 
     # --- map (the seed paper's values by default)
@@ -69,6 +72,11 @@ class ExperimentConfig:
     tip_offset_cm: Mapping[int, tuple[float, float, float]] = field(default_factory=dict)
     # The virtual Liberty's glove: its coils ride this far from the pads (0 = on the surface).
     glove_offset_cm: float = 0.0
+    # --- the table the workspace stands on (`[workspace]`, written by `graspmap calibrate workspace`):
+    # its unit normal toward the hand and the centre of the touches (the cube's bottom-face centre),
+    # tracker frame. Both or neither; neither = axis-aligned at origin_cm.
+    table_normal: tuple[float, float, float] | None = None
+    table_point_cm: tuple[float, float, float] | None = None
 
     @property
     def cells_per_axis(self) -> int:
@@ -89,6 +97,12 @@ class ExperimentConfig:
             or self.reference_station is not None
             or any(self.tip_offset(st) is not None for st in self.fingers)
         )
+
+    def workspace(self) -> Workspace:
+        """Where the grid stands: on the configured table, else axis-aligned at `origin_cm`."""
+        if self.table_normal is not None and self.table_point_cm is not None:
+            return Workspace.on_table(self.table_normal, self.table_point_cm, self.side_cm)
+        return Workspace.axis_aligned(self.origin_cm, self.side_cm)
 
     def finger_name(self, station: int) -> str:
         """The configured name of a station, or `station<N>` when unnamed."""
@@ -144,6 +158,7 @@ SECTIONS: dict[str, tuple[str, ...]] = {
         "glove_offset_cm",
     ),
     "vision": ("cloud_sigma_cm", "camera_from_tracker", "tracker_from_camera"),
+    "workspace": ("table_normal", "table_point_cm"),
 }
 #: Fields written as a table of their own.
 TABLE_FIELDS: tuple[str, ...] = ("fingers", "tip_offset_cm")
@@ -193,6 +208,8 @@ def _coerce(name: str, value: Any) -> Any:
         return _num(name, value)
     if name in ("origin_cm", "hemisphere"):
         return _vec(name, value, 3)
+    if name in ("table_normal", "table_point_cm"):
+        return None if value is None else _vec(name, value, 3)
     if name in ("camera_from_tracker", "tracker_from_camera"):
         return None if value is None else _vec(name, value, 16)
     if name in ("baud",):
@@ -360,6 +377,17 @@ def validate(cfg: ExperimentConfig) -> ExperimentConfig:
         f"config glove_offset_cm is {cfg.glove_offset_cm}, expected 0-5 cm",
     )
     need(
+        (cfg.table_normal is None) == (cfg.table_point_cm is None),
+        "config sets one of table_normal and table_point_cm, expected both (graspmap calibrate "
+        "workspace writes them) or neither",
+    )
+    if cfg.table_normal is not None:
+        norm = math.hypot(*cfg.table_normal)
+        need(
+            abs(norm - 1.0) <= 0.01,
+            f"config table_normal is {list(cfg.table_normal)} (length {norm:.3g}), expected a unit vector",
+        )
+    need(
         cfg.camera_from_tracker is None or cfg.tracker_from_camera is None,
         "config sets both camera_from_tracker and tracker_from_camera, expected at most one",
     )
@@ -483,6 +511,11 @@ def load_config(
         given = {k: v for k, v in overrides.items() if v is not None}
         if given:
             cfg = config_from_mapping(given, cfg, source="command line")
+        if "origin_cm" in given and cfg.table_normal is not None:
+            raise ConfigError(
+                f"--origin places an axis-aligned workspace, but {path} stands it on a table "
+                "(table_normal, table_point_cm): give one of them"
+            )
     return cfg
 
 

@@ -18,6 +18,7 @@ from mapping.pointcloud import atomic_write_bytes
 
 if TYPE_CHECKING:
     from mapping.shape import ShapeReport
+    from mapping.workspace import Workspace
 
 
 def check_writable(
@@ -75,10 +76,13 @@ def export_arrays(
     samples_used: int | None = None,
     threshold: float | None = None,
     shape: ShapeReport | Literal[False] | None = None,
+    workspace: Workspace | None = None,
 ) -> dict[str, np.ndarray]:
     """The issue-2 npz arrays of `pmap` (centroid in the workspace frame, NaN when none occupied),
     with the measured size and shape of issue 6 (`mapping.shape.measure`, computed when `shape` is
-    None; left out when it is False).
+    None; left out when it is False), and the workspace pose used: `tracker_from_workspace` (4, 4),
+    `workspace_placed_by` ("origin" or "table") and, on a table, `table_normal` / `table_point_cm`.
+    `workspace` None: the grid's own origin is the tracker position of its minimum corner.
     """
     from mapping import spherical  # scipy.ndimage: imported only when exporting
     from mapping.shape import measure
@@ -92,7 +96,9 @@ def export_arrays(
     arrays: dict[str, np.ndarray] = {
         "evidence_ijk": spec.unravel(touched).astype(np.int32),
         "evidence_probability": probability_from_q(pmap.logodds_q.reshape(-1)[touched]),
-        "origin_cm": spec.origin,
+        "origin_cm": workspace.corner_cm.copy(),
+        "tracker_from_workspace": workspace.matrix(),
+        "workspace_placed_by": np.asarray(workspace.placed_by),
         "cell_cm": np.float64(spec.cell_cm),
         "side_cm": np.float64(spec.side_cm),
         "threshold": np.float64(thr),
@@ -104,9 +110,14 @@ def export_arrays(
         "theta": theta,
         "phi": phi,
     }
+    if workspace.placed_by == "table":
+        arrays["table_normal"] = workspace.up_tracker.copy()
+        arrays["table_point_cm"] = workspace.to_tracker(np.array([[0.5 * spec.side_cm] * 2 + [0.0]]))[0]
     if shape is not False:
         # size and shape in the workspace frame (see mapping.shape.ShapeReport.to_npz_fields)
-        arrays.update((measure(pmap) if shape is None else shape).to_npz_fields())
+        if shape is None:
+            shape = measure(pmap, up=tuple(workspace.up_ws))
+        arrays.update(shape.to_npz_fields())
     return arrays
 
 
@@ -129,13 +140,17 @@ def export_npz(
     centroid_history: Iterable[Any] | None = None,
     threshold: float | None = None,
     shape: ShapeReport | Literal[False] | None = None,
+    workspace: Workspace | None = None,
 ) -> Path:
     """Write the map to `path` (.npz) atomically and return the path.
 
     Arrays: evidence_ijk (K, 3) int32 and evidence_probability (K,) float64, the cells that hold
-    evidence (every other cell is at the prior 0.5; [i, j, k] = the cell centred at origin +
-    (i+0.5, j+0.5, k+0.5) * cell, tracker frame; `probability_grid` rebuilds the dense grid),
-    origin_cm (3,), cell_cm (), side_cm (), threshold (),
+    evidence (every other cell is at the prior 0.5; [i, j, k] = the cell centred at (i+0.5, j+0.5,
+    k+0.5) * cell in the workspace frame, at tracker_from_workspace @ that in the tracker frame:
+    origin_cm + that when axis-aligned; `probability_grid` rebuilds the dense grid), origin_cm (3,)
+    (the workspace's minimum corner, tracker frame), tracker_from_workspace (4, 4),
+    workspace_placed_by ("origin" or "table"), table_normal (3,) and table_point_cm (3,) (on a table),
+    cell_cm (), side_cm (), threshold (),
     centroid_cm (3,) workspace frame (NaN when nothing is occupied), samples_used (),
     occupied_count (), occupied_ijk (M, 3), shell_radius_cm (n_theta, n_phi), theta (n_theta,),
     phi (n_phi,) (conventions in mapping.spherical); the shape fields of
@@ -147,7 +162,9 @@ def export_npz(
     are stored as they are.
     """
     out = Path(path)
-    arrays = export_arrays(pmap, samples_used=samples_used, threshold=threshold, shape=shape)
+    arrays = export_arrays(
+        pmap, samples_used=samples_used, threshold=threshold, shape=shape, workspace=workspace
+    )
     if centroid_history is not None:
         arrays.update(_history_arrays(centroid_history))
     for key, value in (extra or {}).items():
@@ -172,12 +189,14 @@ def summary_lines(
     skipped_nonfinite: int = 0,
     dropped: Mapping[str, int] | None = None,
     mapped: UpdateStats | None = None,
+    workspace: Workspace | None = None,
 ) -> list[str]:
     """A few lines for a person: samples read / used / outside / non-finite, occupied cells, centroid.
 
     samples_read: rows of the recording; skipped_nonfinite: rows the loader dropped for NaN/inf;
     dropped: samples the preprocessor left out, by reason (other stations are not counted);
-    mapped: the update totals when they are not pmap's own (a fused map).
+    mapped: the update totals when they are not pmap's own (a fused map); workspace: where the grid
+    stands (None: the grid's origin is its tracker position), also printed.
     """
     lines: list[str] = []
     if mapped is None:
@@ -197,9 +216,12 @@ def summary_lines(
         f"occupied cells: {pmap.occupied_count} with P >= {pmap.threshold:g} "
         f"({pmap.touched_count} cells touched; model {model}, cell {pmap.spec.cell_cm:g} cm)"
     )
+    if workspace is not None:
+        lines.append(f"workspace: {workspace.describe()}")
     c = pmap.centroid_ws_cm()
     if np.isfinite(c).all():
-        lines.append(f"centroid: workspace {_fmt(c)} cm, tracker {_fmt(pmap.centroid_tracker_cm())} cm")
+        c_tr = pmap.centroid_tracker_cm() if workspace is None else workspace.to_tracker(c[None])[0]
+        lines.append(f"centroid: workspace {_fmt(c)} cm, tracker {_fmt(c_tr)} cm")
     else:
         lines.append("centroid: none (no occupied cell)")
     return lines

@@ -6,7 +6,7 @@ How a command uses them (the cloud is loaded once, at start):
     fmap = build_fused_map(cfg, cloud_path=args.fuse_cloud)      # vision already inserted
     ...
     prepared = preprocessor.process(batch)                         # every interval
-    update_fingers(fmap, cfg, prepared.map_xyz_cm, prepared.map_station)
+    update_fingers(fmap, cfg, prepared.map_ws_cm, prepared.map_station)
     final = fmap.fused()                                           # the map to export / stream
     for name in fmap.names: streamer.log_source_map(name, t, k, *source_cells(fmap, name))
 """
@@ -33,8 +33,9 @@ CLOUD_MIN_SPAN_CM = 2.0
 
 
 def grid_spec(cfg: ExperimentConfig) -> GridSpec:
-    """The workspace grid of `cfg`."""
-    return GridSpec(origin_cm=cfg.origin_cm, side_cm=cfg.side_cm, cell_cm=cfg.cell_cm)
+    """The workspace grid of `cfg`, in the workspace frame (its minimum corner at the origin): it
+    takes workspace-frame points (`Prepared.map_ws_cm`); `cfg.workspace()` places it in the tracker's."""
+    return GridSpec(origin_cm=(0.0, 0.0, 0.0), side_cm=cfg.side_cm, cell_cm=cfg.cell_cm)
 
 
 def tracker_from_camera(cfg: ExperimentConfig) -> Pose:
@@ -95,7 +96,7 @@ def build_fused_map(
         cloud_tracker_cm = load_vision_cloud(cloud_path, cfg)
     if cloud_tracker_cm is not None:
         xyz = np.asarray(cloud_tracker_cm, dtype=np.float64).reshape(-1, 3)
-        stats = fmap.update(VISION, xyz)
+        stats = fmap.update(VISION, cfg.workspace().to_workspace(xyz))
         _warn_if_cloud_misses(xyz, stats, cfg, cloud_path)
     return fmap
 
@@ -116,11 +117,11 @@ def _warn_if_cloud_misses(xyz: np.ndarray, stats: UpdateStats, cfg: ExperimentCo
         )
     elif stats.used == 0:
         log.warning(
-            "%s: none of its %d points fall in the workspace (origin %s cm, side %g cm); "
+            "%s: none of its %d points fall in the workspace (%s, side %g cm); "
             "check its units (cm) and the camera pose",
             name,
             len(xyz),
-            list(cfg.origin_cm),
+            cfg.workspace().describe(),
             cfg.side_cm,
         )
 
@@ -128,7 +129,7 @@ def _warn_if_cloud_misses(xyz: np.ndarray, stats: UpdateStats, cfg: ExperimentCo
 def update_fingers(
     fmap: FusedMap, cfg: ExperimentConfig, xyz_cm: np.ndarray, station: np.ndarray
 ) -> UpdateStats:
-    """Insert mapped finger samples ((N, 3) tracker cm, (N,) station; e.g. a Prepared's map_xyz_cm and
+    """Insert mapped finger samples ((N, 3) workspace cm, (N,) station; e.g. a Prepared's map_ws_cm and
     map_station) into their fingers' local maps; returns the totals over fingers."""
     names = {int(st): cfg.finger_name(st) for st in cfg.fingers}
     per = fmap.update_by_station(xyz_cm, station, names)

@@ -24,7 +24,7 @@ from app.config import ConfigError, ExperimentConfig
 from app.preprocess import Prepared, SamplePreprocessor
 from app.streaming import MapSnapshot, RerunStreamer
 from devices.samples import DeviceEvent, SampleBatch
-from mapping.grid import GridSpec, ProbabilisticMap, UpdateStats
+from mapping.grid import ProbabilisticMap, UpdateStats
 from mapping.sensor_models import make_model
 
 if TYPE_CHECKING:
@@ -167,19 +167,23 @@ class Session:
         self._last_shell_t = -math.inf
         self.reconnect = reconnect
         self.stop_event = stop_event or threading.Event()
-        self.spec = GridSpec(tuple(cfg.origin_cm), cfg.side_cm, cfg.cell_cm)  # type: ignore[arg-type]
+        from app.fusion_cli import grid_spec
+
+        #: where the grid stands in the tracker frame; samples enter the map in its frame
+        self.workspace = cfg.workspace()
+        self.spec = grid_spec(cfg)
         #: the local maps per source when fusing (issue 5), else None
         self.fusion: FusedMap | None = None
         self._dirty_sources: set[str] = set()  # sources changed since they were last streamed
         if fuse_cloud is not None or per_finger_maps:
-            from app.fusion_cli import build_fused_map, grid_spec, source_models
+            from app.fusion_cli import build_fused_map, source_models
             from mapping.fusion import VISION, FusedMap
 
             if fuse_cloud is not None:
                 self.fusion = build_fused_map(cfg, cloud_path=fuse_cloud)
                 self._dirty_sources.add(VISION)
             else:
-                self.fusion = FusedMap(grid_spec(cfg), cfg.threshold, source_models(cfg, vision=False))
+                self.fusion = FusedMap(self.spec, cfg.threshold, source_models(cfg, vision=False))
             #: the map that is streamed and exported: the fusion of the sources
             self.map = self.fusion.fused()
         else:
@@ -202,7 +206,7 @@ class Session:
         self.centroid_history: deque[tuple[int, float, np.ndarray]] = deque(maxlen=HISTORY_MAX)
         self.queue: queue.Queue[Any] = queue.Queue(maxsize=QUEUE_MAX)
         self.result = SessionResult()
-        #: (t_s (N,), xyz (N, 3), station (N,)) of mapped samples waiting for their update
+        #: (t_s (N,), workspace xyz (N, 3), station (N,)) of mapped samples waiting for their update
         self._pending: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         self._k = 1  # index of the next interval boundary, at k * interval_s
         self._host_last = -math.inf  # host arrival time (monotonic s) of the newest sample drained
@@ -310,7 +314,7 @@ class Session:
             self._pending.append(
                 (
                     np.asarray(prep.map_t_s, dtype=np.float64),
-                    np.asarray(prep.map_xyz_cm, dtype=np.float64).reshape(-1, 3),
+                    np.asarray(prep.map_ws_cm, dtype=np.float64).reshape(-1, 3),
                     np.asarray(prep.map_station, dtype=np.int64),
                 )
             )
@@ -417,7 +421,7 @@ class Session:
             self._last_shape_t = float(t_s)
 
     def _insert(self, xyz: np.ndarray, station: np.ndarray) -> None:
-        """(N, 3) tracker cm samples into the map (or into their fingers' local maps when fusing)."""
+        """(N, 3) workspace cm samples into the map (or into their fingers' local maps when fusing)."""
         if self.fusion is not None:
             from app.fusion_cli import update_fingers
 
@@ -467,7 +471,7 @@ class Session:
 
         self._last_shape_occupied = self.map.occupied_count
         t0 = time.monotonic()
-        report = measure(self.map)
+        report = measure(self.map, up=tuple(self.workspace.up_ws))
         self._shape_cost_s = time.monotonic() - t0
         return report
 
@@ -573,6 +577,7 @@ class Session:
             centroid_history=self.centroid_history,
             threshold=self.cfg.threshold,
             shape=self.shape_report,
+            workspace=self.workspace,
         )
 
     def _close_streamer(self) -> None:

@@ -1,9 +1,13 @@
 """Which samples enter the map, and where: station selection, error-flag policy, contact gating,
-tip offsets, object-frame correction. Sits between any source and the mapping loop.
+tip offsets, object-frame correction, the workspace frame. Sits between any source and the mapping
+loop.
 
 Tip offsets: a station with a configured offset t (its sensor frame, cm) is mapped at its contact
 point p + R t, R = tracker_from_sensor from the sample's quaternion (q and -q alike) or Euler angles;
 the recording keeps the coil position p, so another calibration can re-map it.
+
+Samples enter the map in workspace coordinates (`Prepared.map_ws_cm`, `cfg.workspace()`): axis-aligned
+at `origin_cm`, or standing on the table found by `graspmap calibrate workspace`.
 
 Object frame (issue 5): with a reference station rigidly fixed to the object, each fingertip sample p
 measured at time t is mapped to `world_from_ref0 · inverse(world_from_ref_t) · p`, the point of the
@@ -55,6 +59,8 @@ class Prepared:
     map_xyz_cm: (N, 3) tracker-frame cm positions to insert in the map (after object-frame correction:
         with a reference station, the tracker coordinates the touched point had at session start).
     map_station: (N,) station of each mapped sample.
+    map_ws_cm: (N, 3) the same positions in the workspace frame (`cfg.workspace()`): what the map's
+        grid (minimum corner at the workspace origin) takes.
     map_t_s: (N,) session time of each mapped sample.
     reference: the reference station's samples (empty without one).
     dropped: counts of finger samples left out, by reason: "flagged" (runtime error byte),
@@ -79,6 +85,7 @@ class Prepared:
     object_pose: Pose | None = None
     object_pose_t_s: np.ndarray = field(default_factory=lambda: np.empty(0))
     contact_xyz_cm: np.ndarray = field(default_factory=lambda: np.empty((0, 3)))
+    map_ws_cm: np.ndarray = field(default_factory=lambda: np.empty((0, 3)))
 
 
 def _count(dropped: dict[str, int], reason: str, mask: np.ndarray) -> None:
@@ -112,6 +119,8 @@ class SamplePreprocessor:
                 "tip offsets (sensor frame cm): %s",
                 ", ".join(f"station {st} {off.tolist()}" for st, off in self._offsets.items()),
             )
+        #: where the grid stands: samples enter the map in this frame
+        self.workspace = cfg.workspace()
         #: tracker_from_ref at session start (the object frame), None until measured
         self.world_from_ref0: Pose | None = None
         # recent usable reference samples: time, frame count, rotation, position
@@ -173,6 +182,7 @@ class SamplePreprocessor:
                 object_pose = world_from_object(self.world_from_ref0, ref_pose)
                 pose_t = ref_t
             mapped, xyz = self._release(mapped, dropped, final=False)
+        # 5. the workspace frame: the grid is axis-aligned there (on a tilted table too)
         return Prepared(
             fingers=fingers,
             map_xyz_cm=xyz,
@@ -183,6 +193,7 @@ class SamplePreprocessor:
             object_pose=object_pose,
             object_pose_t_s=pose_t,
             contact_xyz_cm=contact,
+            map_ws_cm=self.workspace.to_workspace(xyz),
         )
 
     def _is_finger(self, station: np.ndarray) -> np.ndarray:
@@ -238,6 +249,7 @@ class SamplePreprocessor:
             map_t_s=mapped.t_s,
             reference=empty,
             dropped=dropped,
+            map_ws_cm=self.workspace.to_workspace(xyz),
         )
 
     def _warn_once(self, reason: str, mask: np.ndarray, message: str) -> None:

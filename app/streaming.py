@@ -17,7 +17,7 @@ import rerun.blueprint as rrb
 
 from app.config import ExperimentConfig
 from devices.samples import DeviceEvent, SampleBatch
-from mapping.transforms import quat_xyzw_from_wxyz
+from mapping.transforms import quat_wxyz_from_rotation, quat_xyzw_from_wxyz
 
 if TYPE_CHECKING:
     from mapping.shape import ShapeReport
@@ -29,6 +29,7 @@ UPDATE = "update"
 #: Entity paths (a public interface: users build blueprints and scripts on them).
 WORLD = "world"
 WORKSPACE = "world/workspace"
+TABLE = "world/table"
 FINGERS = "world/fingers"
 #: Under each finger with a tip offset: the contact point mapped, and the segment coil -> contact.
 CONTACT = "contact"
@@ -55,6 +56,8 @@ TRAIL_S = 3.0
 SEGMENT_HZ = 30.0
 #: Length (cm) of the axes drawn at `world/object_pose` (with a reference station).
 POSE_AXIS_CM = 5.0
+#: Thickness (cm) of the slab drawn for a touched table (`world/table`).
+TABLE_THICKNESS_CM = 0.3
 #: Rings of latitude of the streamed superquadric mesh (`object/fit`; 2n meridians).
 FIT_MESH_N = 20
 
@@ -139,8 +142,10 @@ class RerunStreamer:
     """Logs a session to one `rr.RecordingStream` (or nothing, when `rec` is None).
 
     Frames: the `world` subtree is in the tracker frame (+X forward, +Y right, +Z down, cm), declared
-    with `rr.ViewCoordinates.FRD` (right-handed, the viewer puts -Z up). The `object` subtree uses the
-    same axes with the origin at the centroid.
+    with `rr.ViewCoordinates.FRD` (right-handed, the viewer puts -Z up); the workspace cube, the
+    cells and the table (`world/table`, when the workspace stands on one) are drawn where they
+    really are (`cfg.workspace()`). The `object` subtree uses the workspace axes with the origin at
+    the centroid (FLU, +Z up, on a table; the tracker's FRD when axis-aligned).
     Finger samples are buffered and sent with `send_columns` in chunks of at least `flush_s` wall
     seconds (or `flush_rows` rows per finger), so the file is not made of tiny chunks.
     Time is per thread in Rerun: call every method from one thread (the mapping loop).
@@ -158,7 +163,13 @@ class RerunStreamer:
         self.rec = rec
         self.flush_s = float(flush_s)
         self.flush_rows = int(flush_rows)
-        self.origin_cm = np.asarray(cfg.origin_cm, dtype=np.float64)
+        self.workspace = cfg.workspace()
+        # the cells' orientation in the tracker frame (Rerun's x, y, z, w), None when axis-aligned
+        self._cell_quat: list[np.ndarray] | None = (
+            None
+            if self.workspace.aligned
+            else [quat_xyzw_from_wxyz(quat_wxyz_from_rotation(self.workspace.rotation))]
+        )
         self._names = {int(st): cfg.finger_name(st) for st in cfg.fingers}
         self._buf: dict[int, list[SampleBatch]] = {}
         #: stations with a tip offset, and their contact points waiting to be sent (as batches)
@@ -184,18 +195,33 @@ class RerunStreamer:
         if rec is None:
             return
         rec.log(WORLD, rr.ViewCoordinates.FRD, static=True)
-        rec.log(OBJECT, rr.ViewCoordinates.FRD, static=True)
+        on_table = self.workspace.placed_by == "table"
+        rec.log(OBJECT, rr.ViewCoordinates.FLU if on_table else rr.ViewCoordinates.FRD, static=True)
         half = self.cfg.side_cm / 2.0
         rec.log(
             WORKSPACE,
             rr.Boxes3D(
-                centers=[self.origin_cm + half],
+                centers=self._to_tracker(np.full((1, 3), half)),
                 half_sizes=[[half] * 3],
+                quaternions=self._cell_quat,
                 colors=[[160, 160, 160, 255]],
                 fill_mode="majorwireframe",
             ),
             static=True,
         )
+        if on_table:
+            # the touched table: a thin slab under the cube's bottom face, in cool grey
+            rec.log(
+                TABLE,
+                rr.Boxes3D(
+                    centers=self._to_tracker(np.array([[half, half, -TABLE_THICKNESS_CM / 2.0]])),
+                    half_sizes=[[half, half, TABLE_THICKNESS_CM / 2.0]],
+                    quaternions=self._cell_quat,
+                    colors=[[150, 165, 190, 90]],
+                    fill_mode="solid",
+                ),
+                static=True,
+            )
         for i, (_st, name) in enumerate(sorted(self._names.items())):
             colour = _FINGER_COLOURS[i % len(_FINGER_COLOURS)]
             rec.log(f"{FINGERS}/{name}", rr.Points3D.from_fields(colors=[colour], radii=[0.25]), static=True)
@@ -217,6 +243,10 @@ class RerunStreamer:
             rec.log(OBJECT_POSE, rr.TransformAxes3D(axis_length=POSE_AXIS_CM), static=True)
         for axis, colour in zip("xyz", ([220, 60, 60], [60, 180, 60], [60, 90, 230]), strict=True):
             rec.log(f"{PLOT_CENTROID}/{axis}", rr.SeriesLines(colors=[colour], names=[axis]), static=True)
+
+    def _to_tracker(self, points_ws_cm: np.ndarray) -> np.ndarray:
+        """(N, 3) workspace cm -> tracker cm (the `world` subtree's frame)."""
+        return self.workspace.to_tracker(points_ws_cm)
 
     # ------------------------------------------------------------------ samples
     def log_samples(self, fingers: SampleBatch, contact_xyz_cm: np.ndarray | None = None) -> None:
@@ -309,11 +339,17 @@ class RerunStreamer:
         colours = probability_colours(snap.occupied_probability, self.cfg.threshold)
         rec.log(
             OCCUPIED,
-            rr.Boxes3D(centers=centres + self.origin_cm, half_sizes=half, colors=colours, fill_mode="solid"),
+            rr.Boxes3D(
+                centers=self._to_tracker(centres),
+                half_sizes=half,
+                quaternions=self._cell_quat,
+                colors=colours,
+                fill_mode="solid",
+            ),
         )
         c_ws = np.asarray(snap.centroid_ws_cm, dtype=np.float64).reshape(3)
         if np.all(np.isfinite(c_ws)):
-            c_tr = c_ws + self.origin_cm
+            c_tr = self._to_tracker(c_ws[None])[0]
             rec.log(CENTROID, rr.Points3D.from_fields(positions=[c_tr]))
             # Only the newest segment is logged; the blueprint shows all of them (whole time range),
             # so the file grows with the number of updates, not with its square.
@@ -357,7 +393,7 @@ class RerunStreamer:
         if self.rec is None:
             return
         self._set_time(t_s, update)
-        centres = np.asarray(occupied_ws_cm, dtype=np.float64).reshape(-1, 3) + self.origin_cm
+        centres = self._to_tracker(np.asarray(occupied_ws_cm, dtype=np.float64).reshape(-1, 3))
         # a colour per source (a finger's own, grey for vision), darker where P is higher: the
         # sources tab shows who found which cell
         p = np.asarray(probability, dtype=np.float64).reshape(-1)
@@ -368,7 +404,11 @@ class RerunStreamer:
         self.rec.log(
             f"{SOURCES}/{name}",
             rr.Boxes3D(
-                centers=centres, half_sizes=[[self.cfg.cell_cm / 2.0] * 3], colors=colours, fill_mode="solid"
+                centers=centres,
+                half_sizes=[[self.cfg.cell_cm / 2.0] * 3],
+                quaternions=self._cell_quat,
+                colors=colours,
+                fill_mode="solid",
             ),
         )
 

@@ -46,6 +46,19 @@ def _get(doc: Mapping[str, Any], dotted: str) -> Any:
     return node
 
 
+def config_table(path: str | Path, table: str) -> str:
+    """Where a config table goes in the file at `path`: `config.<table>` in a session.toml-style file
+    (one `[config]` table holding the config), else `<table>` at the top level."""
+    p = Path(path)
+    if not p.exists():
+        return table
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"config file {p} is not valid TOML: {err}") from None
+    return f"config.{table}" if isinstance(data.get("config"), dict) else table
+
+
 def merge_toml_table(path: str | Path, table: str, values: Mapping[str, Any]) -> None:
     """Set `values` (key -> number, string, bool or list) in `[table]` of the TOML file at `path`.
 

@@ -18,9 +18,7 @@ from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from mapping.errors import MappingError
 from mapping.transforms import rotation_from_rotvec, rotvec_from_rotation
-
-#: The tracker's vertical: +Z is down, so "up" is -Z (height is measured along this axis).
-UP_TRACKER: tuple[float, float, float] = (0.0, 0.0, -1.0)
+from mapping.workspace import UP_TRACKER  # the default `up`: an axis-aligned workspace's vertical
 
 #: Order of `superquadric` in the npz and of `Superquadric.params()`.
 SUPERQUADRIC_FIELDS: tuple[str, ...] = (
@@ -814,10 +812,11 @@ class ShapeReport:
     principal_axes (3, 3): one unit axis per row, in the order of extent_cm (3,), largest first:
     the central-moment axes with extent_method "span", the superquadric's own axes (which the
     moments initialised) with "superquadric", the axis of revolution and two across it with
-    "profile". height_cm: along the tracker vertical (-Z); max_diameter_cm: the largest width
-    across the vertical; volume_cm3: of the superquadric when fit_accepted, of the solid of
-    revolution with "profile", else of the convex hull of the kept cells. superquadric: the fit (None with too
-    few cells); primitive: its nearest named shape; notes: why the fit was not used, if it was not.
+    "profile". height_cm: along the vertical `up` (the workspace's: `Workspace.up_ws`, -Z when
+    axis-aligned with the tracker); max_diameter_cm: the largest width across the vertical;
+    volume_cm3: of the superquadric when fit_accepted, of the solid of revolution with "profile",
+    else of the convex hull of the kept cells. superquadric: the fit (None with too few cells);
+    primitive: its nearest named shape; notes: why the fit was not used, if it was not.
     """
 
     occupied_cells: int

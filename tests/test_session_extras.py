@@ -99,7 +99,7 @@ def test_session_maps_like_the_preprocessor_including_the_flushed_samples(moving
     batch, _, s, _ = moving
     xyz, _, dropped, _ = preprocess_all(batch, REF_CFG)  # one batch, then flush()
     ref = ProbabilisticMap(s.spec, make_model("paper", REF_CFG.sigma_cm, REF_CFG.p_hit))
-    ref.update(xyz)
+    ref.update(s.workspace.to_workspace(xyz))  # samples enter the map in the workspace frame
     # the last cycle's fingers wait for a reference sample that never comes: flush() maps them
     res = s.result
     assert res.samples_used + res.samples_outside == xyz.shape[0] == 3 * ((len(batch) + 1) // 4)

@@ -12,14 +12,15 @@ import importlib
 from typing import Any
 
 #: Calibration kinds, each a module app.calibrate_<kind>, in the order `--help` lists them.
-KINDS: tuple[str, ...] = ("pivot",)
+KINDS: tuple[str, ...] = ("pivot", "workspace")
 
 
 def add_parser(subparsers: Any) -> None:
     """Register `graspmap calibrate` and every kind under it."""
     p = subparsers.add_parser(
         "calibrate",
-        help="calibrate the set-up (pivot: a sensor's tip offset) and write it into the config",
+        help="calibrate the set-up (pivot: a sensor's tip offset; workspace: the table by touch) and "
+        "write it into the config",
         description="Calibrations whose results go into the experiment config (--write-config F.toml "
         "merges them, keeping everything else in the file).",
     )

@@ -74,6 +74,22 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument(
         "--faults", metavar="LIST", help="line faults of the virtual unit, e.g. garbage,gaps,flags,drop=5"
     )
+    p.add_argument(
+        "--table-tilt",
+        type=float,
+        default=0.0,
+        metavar="DEG",
+        help="tilt the virtual table and everything on it by DEG degrees (about the tracker's X through "
+        "the object's base; see --table-tilt-axis); place the workspace with `graspmap calibrate "
+        "workspace` against `virtual://bottle?touch=1&tilt=DEG`",
+    )
+    p.add_argument(
+        "--table-tilt-axis",
+        type=float,
+        default=0.0,
+        metavar="DEG",
+        help="azimuth of the tilt axis from +X toward +Y (default 0)",
+    )
     add_session_args(p, seconds_default=90.0)
     p.set_defaults(run=run)
     return p
@@ -105,6 +121,8 @@ def run(args: argparse.Namespace) -> int:
         # the unit's sample clock: poll k answers with the sample of device time k / rate_hz however
         # late (under load) or early the poll arrives, so a seed gives the same samples at any speed
         poll_hz=cfg.rate_hz,
+        table_tilt_deg=args.table_tilt,
+        table_tilt_axis_deg=args.table_tilt_axis,
     )
     with server:
         # the device clock runs `speed` times faster, so poll that much faster (wall clock): the

@@ -16,7 +16,7 @@ import numpy as np
 from app.config import ConfigError, ExperimentConfig, add_tip_offset_arg, load_config, with_tip_offsets
 from app.progress import StderrProgress
 from mapping.errors import MappingError
-from mapping.grid import GridSpec, ProbabilisticMap, UpdateStats
+from mapping.grid import ProbabilisticMap, UpdateStats
 from mapping.sensor_models import MODEL_NAMES, make_model
 
 #: Samples per map update when no centroid history is kept.
@@ -105,7 +105,7 @@ def build_map(
     progress: StderrProgress | None = None,
     history: bool = True,
 ) -> tuple[ProbabilisticMap, UpdateStats, np.ndarray, np.ndarray]:
-    """The final map of (N, 3) tracker-cm finger samples, interval by interval.
+    """The final map of (N, 3) workspace-cm finger samples (`Prepared.map_ws_cm`), interval by interval.
 
     Returns (map, update totals, centroid history (K, 3) workspace cm, its times (K,) s). Without
     `history` the samples go in large blocks and the history is empty: the map is bit-identical
@@ -118,8 +118,11 @@ def build_map(
         fused = build_fused_map(cfg, cloud_path=cloud)
         pmap = fused.fused()
     else:
-        spec = GridSpec(origin_cm=cfg.origin_cm, side_cm=cfg.side_cm, cell_cm=cfg.cell_cm)
-        pmap = ProbabilisticMap(spec, make_model(cfg.sensor_model, cfg.sigma_cm, cfg.p_hit), cfg.threshold)
+        from app.fusion_cli import grid_spec
+
+        pmap = ProbabilisticMap(
+            grid_spec(cfg), make_model(cfg.sensor_model, cfg.sigma_cm, cfg.p_hit), cfg.threshold
+        )
     if history:
         bounds = np.append(interval_bounds(t_s, cfg.interval_s), t_s.size)
     else:
@@ -198,7 +201,7 @@ def map_recording(
     prepared = SamplePreprocessor(cfg).process(loaded.batch)
     pmap, totals, hist, hist_t = build_map(
         cfg,
-        prepared.map_xyz_cm,
+        prepared.map_ws_cm,
         prepared.map_station,
         prepared.map_t_s,
         cloud=args.fuse_cloud,
@@ -209,7 +212,7 @@ def map_recording(
     if not args.no_shape:
         from mapping.shape import measure
 
-        shape = measure(pmap)
+        shape = measure(pmap, up=tuple(cfg.workspace().up_ws))
     return MappedRecording(cfg, loaded, prepared, pmap, totals, hist, hist_t, shape)
 
 
@@ -235,12 +238,14 @@ def run(args: argparse.Namespace) -> int:
     done = map_recording(recording, args, progress=progress, history=args.export is not None)
     progress.done()
     cfg, loaded, prepared, pmap, totals = done.cfg, done.loaded, done.prepared, done.pmap, done.totals
+    workspace = cfg.workspace()
     lines = summary_lines(
         pmap,
         samples_read=loaded.rows,
         skipped_nonfinite=loaded.skipped_nonfinite,
         dropped=prepared.dropped,
         mapped=totals,
+        workspace=workspace,
     )
     shape = done.shape
     if shape is not None:
@@ -254,6 +259,7 @@ def run(args: argparse.Namespace) -> int:
             pmap,
             samples_used=totals.used,
             shape=shape if shape is not None else False,
+            workspace=workspace,
             extra={
                 "centroid_history_cm": done.history,
                 "centroid_history_t_s": done.history_t,
@@ -265,7 +271,7 @@ def run(args: argparse.Namespace) -> int:
     if args.ply is not None:
         from mapping.pointcloud import write_ply
 
-        write_ply(args.ply, pmap.occupied_centres_ws_cm() + pmap.spec.origin, pmap.occupied_probability())
+        write_ply(args.ply, workspace.to_tracker(pmap.occupied_centres_ws_cm()), pmap.occupied_probability())
         lines.append(f"wrote {args.ply}")
     print("\n".join(lines))
     return 0

@@ -66,6 +66,27 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[
         help="stylus flag (item 10) and sync (item 12) = 1 while the fingers touch",
     )
     p.add_argument(
+        "--table-tilt",
+        type=float,
+        default=0.0,
+        metavar="DEG",
+        help="tilt the table and everything on it by DEG degrees (about a horizontal axis through the "
+        "object's base, see --table-tilt-axis)",
+    )
+    p.add_argument(
+        "--table-tilt-axis",
+        type=float,
+        default=0.0,
+        metavar="DEG",
+        help="azimuth of the tilt axis from +X toward +Y (default 0: about the tracker's X)",
+    )
+    p.add_argument(
+        "--touch-table",
+        action="store_true",
+        help="instead of exploring, the index fingertip touches the table at 5 points, lifting "
+        "between touches (what `graspmap calibrate workspace` expects)",
+    )
+    p.add_argument(
         "--faults",
         default="",
         help="comma list of garbage,truncate,gaps,drop,flags,mute,stall (NAME=VALUE to set a rate, "
@@ -100,6 +121,9 @@ def run(args: argparse.Namespace) -> int:
         contact=args.contact,
         faults=Faults.parse(args.faults),
         model=args.model,
+        table_tilt_deg=args.table_tilt,
+        table_tilt_axis_deg=args.table_tilt_axis,
+        touch_table=args.touch_table,
     )
     log.info("virtual Liberty: %r", server.device)
     log.info("virtual Liberty listening; open %s (Ctrl-C stops)", server.url)

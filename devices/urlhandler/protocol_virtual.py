@@ -2,8 +2,9 @@
 
 Options: speed, seed, moving (0/1), contact (0/1), reference (station, 0 = none; 4 by default
 when moving), stations (1,2,3), noise (cm), faults (garbage,truncate,gaps,drop,flags[=value]),
-banner (0/1), model (standard, hst: the frame tag of its binary output), unit (a name: reopening the
-same unit reaches the same device, state kept).
+banner (0/1), model (standard, hst: the frame tag of its binary output), tilt (table tilt, degrees),
+tilt_axis (its azimuth, degrees), touch (0/1: a fingertip touches the table instead of exploring),
+unit (a name: reopening the same unit reaches the same device, state kept).
 """
 
 from __future__ import annotations
@@ -59,6 +60,12 @@ def parse_url(url: str) -> tuple[dict[str, Any], str | None]:
                 kw["pivot_rocking_deg"] = float(value)
             elif name == "stylus":
                 kw["stylus_station"] = int(value)
+            elif name == "tilt":
+                kw["table_tilt_deg"] = float(value)
+            elif name == "tilt_axis":
+                kw["table_tilt_axis_deg"] = float(value)
+            elif name == "touch":
+                kw["touch_table"] = _flag(name, value)
             elif name == "reference":
                 reference = int(value)
             elif name == "stations":
@@ -75,7 +82,7 @@ def parse_url(url: str) -> tuple[dict[str, Any], str | None]:
             raise ValueError(
                 f"virtual URL {url!r}: option {name}={value!r}: {err}; expected options speed, seed, "
                 "noise, moving, contact, banner, reference, stations, glove, pivot, pivot_deg, stylus, "
-                "faults, model, unit"
+                "tilt, tilt_axis, touch, faults, model, unit"
             ) from None
     if reference is None and kw.get("moving"):
         reference = 4

@@ -28,6 +28,7 @@ from devices.virtual.hand import (
     matrix_to_quat_wxyz,
 )
 from devices.virtual.objects import KnownObject, get_object
+from devices.virtual.table import TableTouches, table_touches, tilt_pose
 
 log = logging.getLogger(__name__)
 
@@ -168,6 +169,10 @@ class VirtualLiberty:
     it arrives, as a real unit does. Sensor noise and line faults are a function of the seed and
     the cycle's serial number, not of how cycles are batched: the same seed gives the same samples
     at any speed.
+    `table_tilt_deg` tilts the table and everything on it about a horizontal axis at azimuth
+    `table_tilt_axis_deg` through the object's base (devices.virtual.table); `touch_table` serves,
+    instead of the exploration, a fingertip (`touch_station`, default the index) touching the table
+    at `touch_points` points.
     """
 
     def __init__(
@@ -191,6 +196,11 @@ class VirtualLiberty:
         poll_hz: float | None = None,
         model: str = "standard",
         clock: Callable[[], float] = time.monotonic,
+        table_tilt_deg: float = 0.0,
+        table_tilt_axis_deg: float = 0.0,
+        touch_table: bool = False,
+        touch_station: int | None = None,
+        touch_points: int = 5,
     ) -> None:
         if not (isinstance(speed, int | float) and math.isfinite(speed) and speed > 0):
             raise ConfigurationError(f"speed {speed!r}, expected a finite number > 0")
@@ -207,7 +217,18 @@ class VirtualLiberty:
         self.model = model
         self.tag, self.model_line = MODELS[model]
         self.object: KnownObject = get_object(object_name)
-        self.exploration: Exploration = exploration(self.object, seed=seed, stations=stations)
+        self.exploration: Exploration | TableTouches
+        if touch_table:
+            if moving:
+                raise ConfigurationError("touch_table with moving: the table touches need a still table")
+            self.exploration = table_touches(
+                seed=seed, stations=stations, touch_station=touch_station, points=touch_points
+            )
+        else:
+            self.exploration = exploration(self.object, seed=seed, stations=stations)
+        #: tracker_from_table (the tilted table and everything on it); identity when level
+        self.table_rotation, self.table_translation_cm = tilt_pose(table_tilt_deg, table_tilt_axis_deg)
+        self.table_tilt_deg = float(table_tilt_deg)
         fingers = self.exploration.stations
         if reference_station is not None:
             if not 1 <= int(reference_station) <= 16 or int(reference_station) in fingers:
@@ -312,11 +333,18 @@ class VirtualLiberty:
         return self._frame_t0 + (np.asarray(frame, dtype=np.float64) - self._frame_base) / self.rate_hz
 
     def pose_at(self, t_s: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
-        """world_from_object (R (..., 3, 3), t (..., 3) cm) at session times `t_s`."""
+        """tracker_from_object (R (..., 3, 3), t (..., 3) cm) at session times `t_s`: the object's
+        motion on the table, then the table's tilt."""
         if self.motion is not None:
-            return self.motion.pose_at(t_s)
-        t = np.asarray(t_s, dtype=np.float64)
-        return np.broadcast_to(np.eye(3), (*t.shape, 3, 3)).copy(), np.zeros((*t.shape, 3))
+            r, t = self.motion.pose_at(t_s)
+        else:
+            shape = np.shape(np.asarray(t_s, dtype=np.float64))
+            r, t = np.broadcast_to(np.eye(3), (*shape, 3, 3)).copy(), np.zeros((*shape, 3))
+        if self.table_tilt_deg == 0.0:
+            return r, t
+        rt = self.table_rotation
+        r = np.einsum("ij,...jk->...ik", rt, r)
+        return r, np.einsum("ij,...j->...i", rt, t) + self.table_translation_cm
 
     def truth_at(self, t_s: np.ndarray) -> dict[int, tuple[np.ndarray, np.ndarray]]:
         """Noise-free world coil positions (F, 3) cm and orientations (F, 3, 3) of every detected
@@ -494,7 +522,12 @@ class VirtualLiberty:
         noise = self._cycle_noise(serials)
         for st in stations:
             pos, rot = truth[st]
-            pos = pos + self.noise_cm * noise[:, st - 1, :3]
+            jitter = self.noise_cm * noise[:, st - 1, :3]
+            if self.table_tilt_deg != 0.0:
+                # drawn in the table frame (isotropic, so the same distribution): a tilted session
+                # is then exactly the level one turned, sample for sample
+                jitter = jitter @ self.table_rotation.T
+            pos = pos + jitter
             if self.orientation_noise_deg > 0:
                 rot = _small_rotations(math.radians(self.orientation_noise_deg) * noise[:, st - 1, 3:]) @ rot
             if self.tip_offsets_cm[st].any():

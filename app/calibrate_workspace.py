@@ -1,0 +1,286 @@
+"""`graspmap calibrate workspace`: find the table by touching it, and stand the workspace on it.
+
+The experimenter touches the table with one fingertip at three or more spread-out points around where
+the object will stand, lifting the finger between touches. The still periods of that fingertip's
+track are the touches (`mapping.workspace`); the plane through them, checked, places the workspace:
+`--write-config F.toml` writes `[workspace] table_normal, table_point_cm`, which every session and
+`graspmap map` then use (cfg.workspace()). Live from a port, or offline from a recording.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from app.config import ConfigError, ExperimentConfig, config_to_toml, load_config
+from devices.errors import LinkError
+from devices.samples import SampleBatch
+from mapping.workspace import TableFit, calibrate_table
+
+log = logging.getLogger(__name__)
+
+#: Seconds of touching recorded live when --seconds is not given (five touches take about 18 s).
+DEFAULT_SECONDS = 20.0
+#: How often (device seconds) the live recording reports the touches found so far.
+PROGRESS_S = 2.0
+#: A live recording stops when the device clock has not reached --seconds after this much more wall time.
+WALL_MARGIN_S = 30.0
+
+
+def add_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Register `calibrate workspace` under the `calibrate` command's subparsers."""
+    p = subparsers.add_parser(
+        "workspace",
+        help="find the table by touch and stand the workspace on it",
+        description="Touch the table with one fingertip at 3 or more spread-out points around where the "
+        "object will stand, lifting the finger between touches. graspmap finds the still periods, fits "
+        "the table plane, checks that the touches are spread out and coplanar, and prints the table "
+        "normal (toward the hand), the centre of the touches, their number and the RMS distance from "
+        "the plane. Live with --port, or offline from a RECORDING.",
+    )
+    p.add_argument(
+        "recording", nargs="?", type=Path, metavar="RECORDING", help="session directory or samples CSV"
+    )
+    p.add_argument("--port", metavar="URL", help="record live from this Liberty (serial port or URL)")
+    p.add_argument("--station", type=int, required=True, metavar="N", help="the touching fingertip's station")
+    p.add_argument(
+        "--seconds",
+        type=float,
+        default=DEFAULT_SECONDS,
+        metavar="S",
+        help=f"live: seconds of touching to record (default {DEFAULT_SECONDS:g}; Ctrl-C ends sooner)",
+    )
+    p.add_argument(
+        "--config", type=Path, metavar="F.toml", help="experiment config (rate, baud, tip offsets)"
+    )
+    p.add_argument("--baud", type=int, help="live: serial baud rate (default: config, 115200)")
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--rate", type=float, metavar="HZ", help="live: poll at this rate (default: config)")
+    mode.add_argument(
+        "--continuous", type=int, choices=(120, 240), metavar="HZ", help="live: continuous output"
+    )
+    p.add_argument(
+        "--record", type=Path, metavar="DIR", help="live: also save the touches as a session directory"
+    )
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+    p.add_argument(
+        "--write-config",
+        type=Path,
+        metavar="F.toml",
+        help="merge [workspace] table_normal and table_point_cm into this TOML file, keeping the rest",
+    )
+    p.add_argument("--no-progress", action="store_true", help="live: no progress lines on stderr")
+    p.set_defaults(run=run)
+    return p
+
+
+def touch_track(batch: SampleBatch, station: int, cfg: ExperimentConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The touching fingertip's samples: t_s (N,), contact points (N, 3) tracker cm.
+
+    The session's own preprocessing with `station` as the only finger, so the config's tip offset of
+    that station applies (p + R @ offset) and flagged records are left out unless accepted; no
+    contact gating (the lifts between touches tell which side the hand is on), no object frame.
+    """
+    from app.preprocess import SamplePreprocessor
+
+    one = cfg.replace(fingers={int(station): cfg.finger_name(station)}, reference_station=None, contact=None)
+    prep = SamplePreprocessor(one).process(batch)
+    if len(prep.map_t_s) == 0:
+        present = sorted({int(s) for s in np.unique(batch.station)})
+        raise ConfigError(
+            f"--station {station}: no usable samples of that station, expected one of the recorded "
+            f"stations {present}" + (f" (left out: {prep.dropped})" if prep.dropped else "")
+        )
+    return prep.map_t_s, prep.map_xyz_cm
+
+
+def calibrate_batch(batch: SampleBatch, station: int, cfg: ExperimentConfig) -> TableFit:
+    """The table from the touches of `station` in `batch` (raises CalibrationError when they cannot
+    place it)."""
+    t, xyz = touch_track(batch, station, cfg)
+    return calibrate_table(t, xyz, what=f"station {station}")
+
+
+def acquire(
+    url: str,
+    station: int,
+    cfg: ExperimentConfig,
+    seconds: float,
+    *,
+    record: Path | None = None,
+    progress: bool = True,
+) -> SampleBatch:
+    """Record `seconds` of device time of `station` from the Liberty at `url` (Ctrl-C ends sooner).
+
+    A link that drops keeps what arrived before (a warning says so). With `record`, the samples also
+    go to a session directory there (samples.csv, raw.bin, session.toml), to calibrate again offline.
+    """
+    from devices.driver import LibertyDriver
+    from devices.io.recorder import SessionRecorder
+
+    recorder = None
+    if record is not None:
+        recorder = SessionRecorder(record, config_toml=config_to_toml(cfg), identity=f"Liberty at {url}")
+    parts: list[SampleBatch] = []
+    driver = LibertyDriver(
+        url,
+        stations=(int(station),),
+        baud=cfg.baud,
+        rate_hz=cfg.rate_hz,
+        continuous_hz=cfg.continuous_hz,
+        orientation=cfg.orientation or cfg.tip_offset(station) is not None,  # R for p + R @ offset
+        contact=cfg.contact,
+        hemisphere=cfg.hemisphere,
+        raw_sink=None if recorder is None else recorder.on_raw,
+    )
+    next_report = PROGRESS_S
+    deadline = time.monotonic() + seconds + WALL_MARGIN_S
+    try:
+        with driver:
+            if recorder is not None:
+                recorder.identity = driver.identity or recorder.identity
+            while True:
+                if time.monotonic() > deadline:
+                    log.warning(
+                        "the Liberty on %s sent no more than %.1f s of device time in %g s; fitting that",
+                        url,
+                        max((float(b.t_s.max()) for b in parts), default=0.0),
+                        seconds + WALL_MARGIN_S,
+                    )
+                    break
+                batch = driver.read(0.2)
+                if batch is None or not len(batch):
+                    continue
+                keep = batch.select(batch.t_s < seconds)
+                if len(keep):
+                    parts.append(keep)
+                    if recorder is not None:
+                        recorder.on_batch(keep)
+                t_now = float(batch.t_s.max())
+                if progress and t_now >= next_report:
+                    next_report = t_now + PROGRESS_S
+                    print(
+                        f"  {t_now:5.1f} s: {_touches_so_far(parts, station, cfg)} touches", file=sys.stderr
+                    )
+                if t_now >= seconds:
+                    break
+    except KeyboardInterrupt:
+        print("graspmap calibrate workspace: stopped; fitting what was recorded", file=sys.stderr)
+    except LinkError as err:
+        if not parts:
+            raise
+        log.warning(
+            "the link dropped (%s); fitting the %d samples recorded before", err, sum(map(len, parts))
+        )
+    finally:
+        if recorder is not None:
+            recorder.close()
+    if not parts:
+        raise LinkError(f"no samples of station {station} arrived from {url} in {seconds:g} s")
+    return SampleBatch.concat(parts)
+
+
+def _touches_so_far(parts: list[SampleBatch], station: int, cfg: ExperimentConfig) -> int:
+    from mapping.workspace import still_periods
+
+    try:
+        t, xyz = touch_track(SampleBatch.concat(parts), station, cfg)
+    except ConfigError:
+        return 0
+    return len(still_periods(t, xyz))
+
+
+def result_dict(fit: TableFit, station: int, cfg: ExperimentConfig) -> dict[str, Any]:
+    """The `--json` object: the fit's numbers (TableFit.to_dict), the station, and the workspace pose
+    it gives (`tracker_from_workspace`, 16 numbers row-major, cm) for the config's cube side."""
+    ws = fit.workspace(cfg.side_cm)
+    return {
+        "station": int(station),
+        **fit.to_dict(),
+        "side_cm": float(cfg.side_cm),
+        "tracker_from_workspace": [float(v) for v in ws.matrix().ravel()],
+    }
+
+
+def summary_text(fit: TableFit, station: int, cfg: ExperimentConfig) -> list[str]:
+    """The text report: normal, centre, touches, RMS, and each touch."""
+    n, c = fit.normal, fit.point_cm
+    lines = [
+        f"table found from {len(fit.touches)} touches of station {station}: RMS {fit.rms_cm:.3f} cm from the "
+        f"plane (largest {fit.max_cm:.3f} cm), spread {fit.width_cm:.1f} cm across their best line",
+        f"  table normal (toward the hand): ({n[0]:.4f}, {n[1]:.4f}, {n[2]:.4f}) tracker frame, "
+        f"{fit.tilt_deg:.2f} deg from the tracker's -Z",
+        f"  centre of the touches: ({c[0]:.2f}, {c[1]:.2f}, {c[2]:.2f}) cm tracker frame",
+    ]
+    for i, (tc, r) in enumerate(zip(fit.touches, fit.residual_cm, strict=True)):
+        p = tc.point_cm
+        lines.append(
+            f"  touch {i + 1}: {tc.start_s:6.2f}-{tc.end_s:6.2f} s at ({p[0]:.2f}, {p[1]:.2f}, "
+            f"{p[2]:.2f}) cm, {r:+.3f} cm off the plane"
+        )
+    lines.append(f"  workspace: {fit.workspace(cfg.side_cm).describe()}")
+    return lines
+
+
+def write_config(path: Path, fit: TableFit) -> str:
+    """Merge `table_normal, table_point_cm` into `[workspace]` of the TOML file at `path` (its
+    `[config.workspace]` when it is a session.toml); returns the table written."""
+    from app.toml_merge import config_table, merge_toml_table
+
+    table = config_table(path, "workspace")
+    values = {
+        "table_normal": [round(float(v), 6) for v in fit.normal / np.linalg.norm(fit.normal)],
+        "table_point_cm": [round(float(v), 4) for v in fit.point_cm],
+    }
+    merge_toml_table(path, table, values)
+    return table
+
+
+def run(args: argparse.Namespace) -> int:
+    """Live (--port) or offline (RECORDING): fit, print, and optionally write the config."""
+    if (args.port is None) == (args.recording is None):
+        raise ConfigError("calibrate workspace takes a RECORDING or --port URL, expected exactly one")
+    if not 1 <= args.station <= 16:
+        raise ConfigError(f"--station is {args.station}, expected 1-16")
+    if args.write_config is not None:
+        parent = args.write_config.parent if str(args.write_config.parent) else Path(".")
+        if not parent.is_dir():
+            raise ConfigError(f"--write-config {args.write_config}: directory {parent} does not exist")
+    if args.port is not None:
+        if not args.seconds > 0:
+            raise ConfigError(f"--seconds is {args.seconds}, expected > 0")
+        cfg = load_config(
+            args.config, {"baud": args.baud, "rate_hz": args.rate, "continuous_hz": args.continuous}
+        )
+        t0 = time.monotonic()
+        batch = acquire(
+            args.port, args.station, cfg, args.seconds, record=args.record, progress=not args.no_progress
+        )
+        log.debug("recorded %d samples in %.1f s", len(batch), time.monotonic() - t0)
+    else:
+        from devices.io.csv import load_samples
+
+        config_path = args.config
+        if config_path is None and args.recording.is_dir() and (args.recording / "session.toml").is_file():
+            config_path = args.recording / "session.toml"
+        cfg = load_config(config_path)
+        loaded = load_samples(args.recording)
+        for w in loaded.warnings:
+            print(f"graspmap calibrate workspace: warning: {w}", file=sys.stderr)
+        batch = loaded.batch
+    fit = calibrate_batch(batch, args.station, cfg)
+    if args.json:
+        print(json.dumps(result_dict(fit, args.station, cfg)))
+    else:
+        print("\n".join(summary_text(fit, args.station, cfg)))
+    if args.write_config is not None:
+        table = write_config(args.write_config, fit)
+        print(f"graspmap calibrate workspace: wrote [{table}] to {args.write_config}", file=sys.stderr)
+    return 0

@@ -1,0 +1,170 @@
+"""`graspmap calibrate workspace` live and offline against the virtual Liberty's tilted table, then
+sessions with the written config: the object stands upright in the grid, as on a level table."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import math
+import tomllib
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rerun.chunk import RrdReader
+
+from app.cli import main
+from app.config import load_config
+from devices.virtual.device import VirtualLiberty
+from devices.virtual.objects import get_object
+from devices.virtual.table import table_touches, tilt_pose
+
+TILT_DEG, TILT_AXIS_DEG = 15.0, 30.0
+RATE_HZ = 15.0
+NOISE_CM = 0.2
+
+
+def angle_deg(a: np.ndarray, b: np.ndarray) -> float:
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    return math.degrees(math.acos(float(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1, 1))))
+
+
+def true_table(tilt_deg: float, axis_deg: float, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """(normal toward the hand, centre of the touched points) of the virtual table, tracker frame."""
+    r, t = tilt_pose(tilt_deg, axis_deg)
+    points = table_touches(seed=seed).points_cm @ r.T + t
+    return r @ np.array([0.0, 0.0, -1.0]), points.mean(axis=0)
+
+
+def write_recording(path: Path, tilt_deg: float, *, touch: bool, seconds: float, seed: int = 0) -> None:
+    """A samples CSV of the virtual unit's stations at RATE_HZ, noise drawn in the table frame as the
+    unit draws it: the tilted recording is the level one turned, sample for sample."""
+    dev = VirtualLiberty("bottle", seed=seed, table_tilt_deg=tilt_deg, touch_table=touch)
+    t = np.arange(round(seconds * RATE_HZ)) / RATE_HZ
+    truth = dev.truth_at(t)
+    stations = sorted(truth)
+    pos = np.stack([truth[s][0] for s in stations], axis=1)
+    pos = pos + np.random.default_rng([seed, 99]).normal(0.0, NOISE_CM, pos.shape) @ dev.table_rotation.T
+    rows = ["time_s,sensor,x_cm,y_cm,z_cm"]
+    for i, ti in enumerate(t):
+        for j, st in enumerate(stations):
+            x, y, z = (float(v) for v in pos[i, j])
+            rows.append(f"{float(ti)!r},{st},{x!r},{y!r},{z!r}")
+    path.write_text("\n".join(rows) + "\n")
+
+
+@pytest.fixture(scope="module")
+def live_config(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
+    """Calibrate live, through the driver, on a table tilted by 15 degrees; merge into a config."""
+    d = tmp_path_factory.mktemp("live")
+    cfg = d / "experiment.toml"
+    fingers = '[fingers]\n1 = "thumb"\n2 = "index"\n3 = "middle"\n'
+    cfg.write_text('# the lab bench\n[map]\nsensor_model = "paper"\n\n' + fingers)
+    # continuous output: the unit sends every cycle of its simulated clock, however busy the machine
+    url = f"virtual://bottle?touch=1&tilt={TILT_DEG:g}&tilt_axis={TILT_AXIS_DEG:g}&speed=8"
+    argv = ["calibrate", "workspace", "--port", url, "--continuous", "120", "--station", "2"]
+    argv += ["--seconds", "19", "--json", "--write-config", str(cfg), "--no-progress"]
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):  # a module fixture: capsys is per test
+        assert main(argv) == 0
+    return cfg, json.loads(buf.getvalue())
+
+
+def test_live_calibration_finds_a_15_degree_table(live_config: tuple[Path, dict]) -> None:
+    cfg_path, result = live_config
+    normal, centre = true_table(TILT_DEG, TILT_AXIS_DEG)
+    assert {"table_normal", "table_point_cm", "touches", "rms_cm"} <= set(result)
+    assert result["station"] == 2 and result["touches"] == 5
+    assert angle_deg(result["table_normal"], normal) < 1.0
+    assert np.linalg.norm(np.asarray(result["table_point_cm"]) - centre) < 0.5
+    assert result["rms_cm"] < 0.1 and result["tilt_deg"] == pytest.approx(TILT_DEG, abs=1.0)
+    # merged into the config, keeping everything else in it
+    text = cfg_path.read_text()
+    assert "# the lab bench" in text
+    data = tomllib.loads(text)
+    assert data["map"] == {"sensor_model": "paper"} and data["fingers"]["2"] == "index"
+    cfg = load_config(cfg_path)
+    np.testing.assert_allclose(cfg.table_normal, result["table_normal"], atol=1e-5)
+    ws = cfg.workspace()
+    np.testing.assert_allclose(ws.matrix().ravel(), result["tracker_from_workspace"], atol=1e-3)
+
+
+def test_a_session_on_the_tilted_table_stands_the_object_upright(
+    live_config: tuple[Path, dict], tmp_path: Path
+) -> None:
+    cfg_path, _ = live_config
+    rrd, npz = tmp_path / "s.rrd", tmp_path / "s.npz"
+    url = f"virtual://bottle?tilt={TILT_DEG:g}&tilt_axis={TILT_AXIS_DEG:g}&speed=4&seed=1"
+    argv = ["live", "--port", url, "--continuous", "120", "--seconds", "45", "--config", str(cfg_path)]
+    argv += ["--save", str(rrd), "--export", str(npz), "--record", str(tmp_path / "rec"), "--no-progress"]
+    assert main(argv) == 0
+    bottle = get_object("bottle")
+    with np.load(npz) as z:
+        assert str(z["workspace_placed_by"]) == "table"
+        np.testing.assert_allclose(z["tracker_from_workspace"], load_config(cfg_path).workspace().matrix())
+        # the bottle's long axis is the workspace's z: upright in the grid
+        # (uncorrected, the 15 degree tilt would leave it at cos 15 deg = 0.966)
+        assert abs(float(z["principal_axes"][0] @ np.array([0.0, 0.0, 1.0]))) > 0.99
+        assert float(z["height_cm"]) == pytest.approx(bottle.height_cm, abs=1.0)
+        assert float(z["max_diameter_cm"]) == pytest.approx(bottle.max_diameter_cm, abs=1.0)
+    # the world view draws the workspace and the table where they are: turned by the tilt
+    chunks: dict[str, list] = defaultdict(list)
+    for ch in RrdReader(rrd).stream():
+        chunks[ch.entity_path].append(ch)
+    assert {"/world/table", "/world/workspace"} <= set(chunks)
+    for path in ("/world/table", "/world/workspace"):
+        rb = chunks[path][0].to_record_batch()
+        q = np.asarray(rb.column("Boxes3D:quaternions").to_pylist()[0][0], dtype=float)  # x, y, z, w
+        assert 2.0 * math.degrees(math.acos(min(1.0, abs(q[3])))) > 150.0  # z up: turned past 165 deg
+
+
+def test_offline_calibration_then_map_is_as_if_the_table_were_level(tmp_path: Path) -> None:
+    exports: dict[float, dict] = {}
+    for tilt in (0.0, TILT_DEG):
+        touch, explore = tmp_path / f"touch{tilt:g}.csv", tmp_path / f"explore{tilt:g}.csv"
+        write_recording(touch, tilt, touch=True, seconds=19.0)
+        write_recording(explore, tilt, touch=False, seconds=90.0)
+        ws = tmp_path / f"ws{tilt:g}.toml"
+        assert main(["calibrate", "workspace", str(touch), "--station", "2", "--write-config", str(ws)]) == 0
+        normal, centre = true_table(tilt, 0.0)
+        cfg = load_config(ws)
+        assert angle_deg(cfg.table_normal, normal) < 1.0
+        assert np.linalg.norm(np.asarray(cfg.table_point_cm) - centre) < 0.5
+        out = tmp_path / f"map{tilt:g}.npz"
+        assert main(["map", str(explore), "--config", str(ws), "--export", str(out), "--no-progress"]) == 0
+        with np.load(out) as z:
+            exports[tilt] = {k: z[k] for k in z.files}
+    level, tilted = exports[0.0], exports[TILT_DEG]
+    a = {tuple(c) for c in level["occupied_ijk"]}
+    b = {tuple(c) for c in tilted["occupied_ijk"]}
+    assert len(a) > 300
+    assert len(a ^ b) <= 0.01 * len(a)  # the same cells
+    for key in ("extent_cm", "height_cm", "max_diameter_cm"):
+        np.testing.assert_allclose(tilted[key], level[key], atol=0.05)  # the same sizes
+    assert float(level["height_cm"]) == pytest.approx(get_object("bottle").height_cm, abs=1.0)
+    # without the calibration the tilted bottle is measured along the tracker's tilted vertical
+    axis_aligned = tmp_path / "plain.npz"
+    assert main(["map", str(tmp_path / "explore15.csv"), "--export", str(axis_aligned), "--no-progress"]) == 0
+    with np.load(axis_aligned) as z:
+        assert str(z["workspace_placed_by"]) == "origin"
+        assert float(z["max_diameter_cm"]) - float(level["max_diameter_cm"]) > 2.0  # leaning: wider
+        assert abs(float(z["principal_axes"][0] @ np.array([0.0, 0.0, -1.0]))) < 0.98
+
+
+def test_calibration_refuses_bad_touches_with_one_line(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    short = tmp_path / "short.csv"
+    write_recording(short, TILT_DEG, touch=True, seconds=6.0)  # two touches only
+    assert main(["calibrate", "workspace", str(short), "--station", "2"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "found 2 touches of station 2" in err[0] and "expected at least 3" in err[0]
+    assert main(["calibrate", "workspace", str(short), "--station", "7"]) == 2
+    assert "no usable samples of that station" in capsys.readouterr().err
+    assert main(["calibrate", "workspace", str(short), "--port", "virtual://bottle", "--station", "2"]) == 2
+    assert "expected exactly one" in capsys.readouterr().err
+    # the config to merge into is left alone when the calibration fails
+    ws = tmp_path / "ws.toml"
+    ws.write_text("[map]\ncell_cm = 0.5\n")
+    assert main(["calibrate", "workspace", str(short), "--station", "2", "--write-config", str(ws)]) == 2
+    assert ws.read_text() == "[map]\ncell_cm = 0.5\n"
