@@ -22,7 +22,6 @@ COMMANDS: tuple[str, ...] = (
     "simulate",
     "view",
     "map",
-    "calibrate",
     "evaluate",
     "calibrate",
     "bench",
