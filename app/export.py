@@ -86,8 +86,11 @@ def export_arrays(
     """
     from mapping import spherical  # scipy.ndimage: imported only when exporting
     from mapping.shape import measure
+    from mapping.workspace import Workspace
 
     spec = pmap.spec
+    if workspace is None:
+        workspace = Workspace.axis_aligned(spec.origin, spec.side_cm)
     thr = pmap.threshold if threshold is None else float(threshold)
     centroid = pmap.centroid_ws_cm()
     # nothing here is grid-sized: the export costs what the cells with evidence cost
