@@ -276,11 +276,11 @@ def run(args: argparse.Namespace) -> int:
             print(f"graspmap calibrate workspace: warning: {w}", file=sys.stderr)
         batch = loaded.batch
     fit = calibrate_batch(batch, args.station, cfg)
+    table = None if args.write_config is None else write_config(args.write_config, fit)
     if args.json:
         print(json.dumps(result_dict(fit, args.station, cfg)))
     else:
         print("\n".join(summary_text(fit, args.station, cfg)))
-    if args.write_config is not None:
-        table = write_config(args.write_config, fit)
+    if table is not None:
         print(f"graspmap calibrate workspace: wrote [{table}] to {args.write_config}", file=sys.stderr)
     return 0

@@ -62,14 +62,7 @@ def live_config(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
     cfg = d / "experiment.toml"
     fingers = '[fingers]\n1 = "thumb"\n2 = "index"\n3 = "middle"\n'
     cfg.write_text('# the lab bench\n[map]\nsensor_model = "paper"\n\n' + fingers)
-    # continuous output: the unit sends every cycle of its simulated clock, however busy the machine
-    url = f"virtual://bottle?touch=1&tilt={TILT_DEG:g}&tilt_axis={TILT_AXIS_DEG:g}&speed=8"
-    argv = ["calibrate", "workspace", "--port", url, "--continuous", "120", "--station", "2"]
-    argv += ["--seconds", "19", "--json", "--write-config", str(cfg), "--no-progress"]
-    buf = io.StringIO()
-    with contextlib.redirect_stdout(buf):  # a module fixture: capsys is per test
-        assert main(argv) == 0
-    return cfg, json.loads(buf.getvalue())
+    return cfg, calibrate_live(TILT_DEG, TILT_AXIS_DEG, cfg)
 
 
 def test_live_calibration_finds_a_15_degree_table(live_config: tuple[Path, dict]) -> None:
@@ -118,6 +111,57 @@ def test_a_session_on_the_tilted_table_stands_the_object_upright(
         rb = chunks[path][0].to_record_batch()
         q = np.asarray(rb.column("Boxes3D:quaternions").to_pylist()[0][0], dtype=float)  # x, y, z, w
         assert 2.0 * math.degrees(math.acos(min(1.0, abs(q[3])))) > 150.0  # z up: turned past 165 deg
+
+
+def calibrate_live(tilt_deg: float, axis_deg: float, write: Path) -> dict:
+    """`graspmap calibrate workspace` through the driver against the virtual table: the JSON result.
+
+    Continuous output: the unit sends every cycle of its simulated clock however busy the machine,
+    and its noise is keyed by cycle, so the touches are the same samples on every run."""
+    url = f"virtual://bottle?touch=1&tilt={tilt_deg:g}&tilt_axis={axis_deg:g}&speed=8"
+    argv = ["calibrate", "workspace", "--port", url, "--continuous", "120", "--station", "2"]
+    argv += ["--seconds", "19", "--json", "--write-config", str(write), "--no-progress"]
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):  # also used by a module fixture: capsys is per test
+        assert main(argv) == 0
+    return json.loads(buf.getvalue())
+
+
+def test_demo_on_a_tilted_table_maps_the_cells_of_the_level_one(tmp_path: Path) -> None:
+    """The whole path twice, level and tilted by 15 degrees: calibrate live, then `graspmap demo`
+    with the written config. The tilted session's map is the level one: same cells, same sizes."""
+    exports: dict[float, dict] = {}
+    for tilt in (0.0, TILT_DEG):
+        ws = tmp_path / f"ws{tilt:g}.toml"
+        calibrate_live(tilt, 0.0, ws)
+        out = tmp_path / f"demo{tilt:g}.npz"
+        argv = ["demo", "--seconds", "40", "--speed", "10", "--table-tilt", f"{tilt:g}", "--config", str(ws)]
+        argv += [
+            "--headless",
+            "--export",
+            str(out),
+            "--record",
+            str(tmp_path / f"rec{tilt:g}"),
+            "--no-progress",
+        ]
+        assert main(argv) == 0
+        with np.load(out) as z:
+            exports[tilt] = {k: z[k] for k in z.files}
+    level, tilted = exports[0.0], exports[TILT_DEG]
+    a = {tuple(c) for c in level["occupied_ijk"]}
+    b = {tuple(c) for c in tilted["occupied_ijk"]}
+    assert len(a) > 200
+    # the same cells: the two calibrations differ by the unit's rounding of the touches (hundredths
+    # of a millimetre), which moves only cells within a hair of the 0.7 threshold
+    assert len(a ^ b) <= 0.06 * len(a)
+    p_level = dict(zip(map(tuple, level["evidence_ijk"]), level["evidence_probability"], strict=True))
+    p_tilted = dict(zip(map(tuple, tilted["evidence_ijk"]), tilted["evidence_probability"], strict=True))
+    both = sorted(set(p_level) & set(p_tilted))
+    assert len(both) >= 0.95 * len(p_level)
+    assert np.median([abs(p_level[c] - p_tilted[c]) for c in both]) < 0.02
+    for key in ("extent_cm", "height_cm", "max_diameter_cm"):
+        np.testing.assert_allclose(tilted[key], level[key], atol=0.05)  # the same sizes
+    assert str(tilted["workspace_placed_by"]) == "table"
 
 
 def test_offline_calibration_then_map_is_as_if_the_table_were_level(tmp_path: Path) -> None:
