@@ -56,6 +56,9 @@ class ExperimentConfig:
     baud: int = 115200
     orientation: bool = False  # also ask for orientation (quaternion) of every station
     accept_flagged: bool = False  # map samples whose record carries a runtime error flag
+    stall_s: float = 2.0  # no record this long while acquiring: report it, restart the output
+    give_up_s: float = 20.0  # no record this long, reconnections included: end the session
+    virtual_model: str = "standard"  # the virtual Liberty (demo): "standard" or "hst" (frame tag)
     # --- past the seed (object-frame mapping, contact gating, vision)
     reference_station: int | None = None
     contact: str | None = None  # None | "stylus" | "sync"
@@ -156,6 +159,9 @@ SECTIONS: dict[str, tuple[str, ...]] = {
         "reference_station",
         "contact",
         "glove_offset_cm",
+        "stall_s",
+        "give_up_s",
+        "virtual_model",
     ),
     "vision": ("cloud_sigma_cm", "camera_from_tracker", "tracker_from_camera"),
     "workspace": ("table_normal", "table_point_cm"),
@@ -204,6 +210,8 @@ def _coerce(name: str, value: Any) -> Any:
         "rate_hz",
         "cloud_sigma_cm",
         "glove_offset_cm",
+        "stall_s",
+        "give_up_s",
     ):
         return _num(name, value)
     if name in ("origin_cm", "hemisphere"):
@@ -226,7 +234,7 @@ def _coerce(name: str, value: Any) -> Any:
         if not isinstance(value, bool):
             raise ConfigError(f"config {name} is {value!r}, expected true or false")
         return value
-    if name in ("sensor_model", "contact"):
+    if name in ("sensor_model", "contact", "virtual_model"):
         if value is None and name == "contact":
             return None
         if not isinstance(value, str):
@@ -352,6 +360,15 @@ def validate(cfg: ExperimentConfig) -> ExperimentConfig:
     names = list(cfg.fingers.values())
     need(len(set(names)) == len(names), f"config fingers names {names} repeat, expected distinct")
     need(cfg.rate_hz > 0 and cfg.rate_hz <= 240, f"config rate_hz is {cfg.rate_hz}, expected 0 < rate <= 240")
+    need(cfg.stall_s > 0, f"config stall_s is {cfg.stall_s}, expected seconds > 0")
+    need(
+        cfg.give_up_s > cfg.stall_s,
+        f"config give_up_s is {cfg.give_up_s}, expected seconds > stall_s ({cfg.stall_s})",
+    )
+    need(
+        cfg.virtual_model in ("standard", "hst"),
+        f"config virtual_model is {cfg.virtual_model!r}, expected standard or hst",
+    )
     need(
         cfg.continuous_hz in (None, 120, 240),
         f"config continuous_hz is {cfg.continuous_hz}, expected 120 or 240",

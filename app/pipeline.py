@@ -63,6 +63,7 @@ class Progress:
     occupied: int
     queue_depth: int
     updates: int
+    note: str = ""  # what is wrong right now (a stalled unit, a lost link), "" when all is well
 
 
 @dataclass
@@ -105,6 +106,8 @@ class Session:
         Ctrl-C). Samples at or after it are left out of the map and of the listeners (the recorded
         samples.csv), so the session is exactly that long and its replay maps the same samples;
         raw.bin (written by the driver) keeps every byte.
+    max_wall_s: stop after this many wall-clock seconds as well, whatever the device clock does
+        (a unit whose clock never starts); ended_by is then "seconds (wall clock)".
     interval_s: map update period on the device clock (cfg.interval_s by default). Update k holds
         the samples with t_s < k * interval, so a replay gives the same updates as the live session;
         the final map never depends on it (exact fixed-point log-odds).
@@ -145,8 +148,11 @@ class Session:
         shape_period_s: float | None = 10.0,
         reconnect: bool = True,
         stop_event: threading.Event | None = None,
+        max_wall_s: float | None = None,
     ) -> None:
         self.cfg = cfg
+        self.max_wall_s = None if max_wall_s is None else float(max_wall_s)
+        self._note = ""  # shown on the progress line (a stall, a lost link)
         self.source_factory = source_factory
         self.streamer = streamer
         self.recorder = recorder
@@ -244,6 +250,14 @@ class Session:
                 if self.seconds is not None and self._t_seen >= self.seconds:
                     res.ended_by = "seconds"
                     break
+                if self.max_wall_s is not None and time.monotonic() - t0 >= self.max_wall_s:
+                    log.warning(
+                        "session stopped by the wall clock after %.1f s (device time %.1f s)",
+                        time.monotonic() - t0,
+                        self._t_seen,
+                    )
+                    res.ended_by = "seconds (wall clock)"
+                    break
                 if self._source_ended(acq):
                     res.ended_by = "end of source"
                     break
@@ -292,6 +306,7 @@ class Session:
         res = self.result
         if not len(batch):
             return
+        self._note = ""
         self._t_seen = max(self._t_seen, float(np.max(batch.t_s)))
         if self.seconds is not None:
             batch = batch.select(batch.t_s < self.seconds)
@@ -343,6 +358,13 @@ class Session:
             res.identity = event.message
             if self.recorder is not None and hasattr(self.recorder, "identity"):
                 self.recorder.identity = event.message  # written to session.toml at close
+        # the progress line says at once what is wrong, until samples flow again
+        if event.kind == "stalled":
+            self._note = f"STALLED: {event.message}"
+        elif event.kind == "link_lost":
+            self._note = "link lost, reconnecting"
+        elif event.kind in ("recovered", "reconnected"):
+            self._note = ""
         self.streamer.log_event(event, self._t_last)
 
     def _run_due_updates(self) -> None:
@@ -496,6 +518,7 @@ class Session:
             occupied=self.map.occupied_count,
             queue_depth=self.queue.qsize(),
             updates=self.result.updates,
+            note=self._note,
         )
 
     # ------------------------------------------------------------------ the end

@@ -1,7 +1,9 @@
 """The acquisition thread: reads a source, feeds listeners (the recorder) first, then a bounded queue.
 
 Nothing acquired is dropped: when the queue is full the thread holds batches and reports `queue_full`;
-when the link drops it reports `link_lost`, reconnects with backoff and reports `reconnected`.
+when the link drops (also during the first set-up, once the port had opened) it reports `link_lost`,
+reconnects with backoff and reports `reconnected`. A source with a `give_up_s` (the driver) ends the
+thread with `GaveUpError` when no sample has come for that long, reconnections included.
 """
 
 from __future__ import annotations
@@ -23,6 +25,10 @@ log = logging.getLogger(__name__)
 
 #: The `kind` of the DeviceEvent the thread puts on the queue when it failed; `.check()` re-raises.
 ERROR_KIND = "error"
+
+
+class GaveUpError(DeviceError):
+    """No sample from the source for its `give_up_s`, reconnections included: the session ends."""
 
 
 class Source(Protocol):
@@ -98,6 +104,12 @@ class AcquisitionThread:
         self._host_last = 0.0
         self._offset_s = 0.0
         self._new_connection = False
+        # giving up on a quiet source: what the source says of itself (driver: url, last_heard)
+        self._give_up_s: float | None = None
+        self._last_sample_t = time.monotonic()
+        self._source_name = ""
+        self._last_heard = ""
+        self._was_connected = False  # the current attempt's port opened (a "connected" event)
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
 
     # --- control
@@ -144,12 +156,19 @@ class AcquisitionThread:
     def _run(self) -> None:
         source: Source | None = None
         try:
-            source = self._open()
-            while not self._stop.is_set():
+            self._last_sample_t = time.monotonic()
+            source = self._first_open()
+            if self.samples == 0:
+                self._last_sample_t = time.monotonic()  # quiet is counted from the end of set-up
+            while source is not None and not self._stop.is_set():
                 try:
                     batch = source.read(timeout_s=self.read_timeout_s)
                     events = source.events()
+                    self._note_source(source)
+                    if batch is None or not len(batch):
+                        self._check_give_up()
                 except LinkError as err:
+                    self._note_source(source)
                     self._drain_events(source)  # what it saw before the drop (frame gaps...)
                     self._emit(DeviceEvent("link_lost", f"link lost: {err}", data={"error": str(err)}))
                     self._close(source)
@@ -195,17 +214,64 @@ class AcquisitionThread:
                     )
                 self.done.set()
 
+    def _first_open(self) -> Source | None:
+        """The first connection; a link that drops during its set-up is reconnected like a later
+        one (a port that never opened is an error at once: most likely a wrong name)."""
+        try:
+            return self._open()
+        except LinkError as err:
+            if not (self.reconnect and self._was_connected):
+                raise
+            self._emit(DeviceEvent("link_lost", f"link lost during set-up: {err}", data={"error": str(err)}))
+            return self._reconnect()
+
     def _open(self) -> Source:
         source = self.source_factory()
+        self._note_source(source)
+        self._was_connected = False
         try:
             source.open()
         except BaseException:
+            self._note_source(source)
+            # what it saw before failing (connected, identity...) is worth keeping
+            for ev in self._events_of(source):
+                self._was_connected |= ev.kind == "connected"
+                self._emit(ev)
             self._close(source)
             raise
         self.identity = getattr(source, "identity", "") or ""
         for ev in source.events():
             self._emit(ev)
         return source
+
+    @staticmethod
+    def _events_of(source: Source) -> list[DeviceEvent]:
+        try:
+            return source.events()
+        except Exception:  # a broken source: its last events are not worth a second failure
+            log.debug("could not drain the events of a failed source", exc_info=True)
+            return []
+
+    def _note_source(self, source: Source) -> None:
+        """Remember how the source names itself and what it last heard, for the give-up line."""
+        give_up = getattr(source, "give_up_s", None)
+        self._give_up_s = None if give_up is None else float(give_up)
+        self._source_name = str(getattr(source, "url", "") or type(source).__name__)
+        self._last_heard = str(getattr(source, "last_heard", "") or "")
+
+    def _check_give_up(self, why: str = "") -> None:
+        """Raise GaveUpError once no sample has come for the source's give_up_s."""
+        if self._give_up_s is None:
+            return
+        quiet = time.monotonic() - self._last_sample_t
+        if quiet < self._give_up_s:
+            return
+        heard = f"; last heard: {self._last_heard}" if self._last_heard else ""
+        reason = f"; last attempt: {why}" if why else ""
+        raise GaveUpError(
+            f"gave up on {self._source_name}: no record for {quiet:.1f} s "
+            f"(device give_up_s = {self._give_up_s:g}){heard}{reason}"
+        )
 
     def _reconnect(self) -> Source | None:
         t0 = time.monotonic()
@@ -215,11 +281,17 @@ class AcquisitionThread:
             if self._stop.wait(delay):
                 return None
             attempt += 1
+            # a source that can give up also retries a unit that answers wrongly while it comes
+            # back (still booting, a sensor replugged); give_up_s bounds the retries
+            retried: tuple[type[BaseException], ...] = (
+                (DeviceError, OSError) if self._give_up_s is not None else (LinkError, OSError)
+            )
             try:
                 source = self._open()
-            except (LinkError, OSError) as err:
+            except retried as err:
                 log.info("reconnect attempt %d failed: %s", attempt, err)
                 self._flush(wait_s=0.0)
+                self._check_give_up(str(err))
                 continue
             self.reconnects += 1
             self._new_connection = True
@@ -275,6 +347,7 @@ class AcquisitionThread:
             batch = _shift_time(batch, self._offset_s)
         self._t_last = max(self._t_last if self._t_last is not None else -np.inf, float(np.max(batch.t_s)))
         self._host_last = now
+        self._last_sample_t = now
         for listener in self.listeners:
             listener.on_batch(batch)
         self.batches += 1

@@ -379,3 +379,58 @@ def test_live_path_keeps_no_python_objects_per_record(tmp_path: Path) -> None:
     acq.check()
     assert records >= 40_000 and batches > 10
     assert grown < 0.25 * records, f"{grown} more allocated blocks after {records} records"
+
+
+class SetupDropSource(CountingSource):
+    """A source whose port opens (a `connected` event) and whose set-up then loses the link, on
+    the opens listed in state["drop_in_setup"]."""
+
+    def open(self) -> None:
+        self.state["opens"] += 1
+        self._events.append(DeviceEvent("connected", "port open"))
+        if self.state["opens"] in self.state.get("drop_in_setup", ()):
+            raise LinkError("connection reset during set-up")
+
+
+def test_link_dropped_during_the_first_set_up_is_reconnected() -> None:
+    st: dict[str, Any] = {"next": 0, "opens": 0, "closes": 0, "drop_in_setup": {1, 2}}
+    q: queue.Queue[Any] = queue.Queue()
+    acq = AcquisitionThread(lambda: SetupDropSource(st, 30), q, backoff_s=(0.01,)).start()
+    items = drain_until_end(q)
+    acq.check()
+    assert st["opens"] == 3 and acq.reconnects == 1
+    k = kinds(items)
+    assert k.index("link_lost") < k.index("reconnected") < k.index("end")
+    assert samples_of(items).t_s.tolist() == list(range(30))
+
+
+class QuietSource(CountingSource):
+    """Opens, then never has a sample; says what it last heard, like the driver."""
+
+    url = "quiet://unit"
+    give_up_s = 0.5
+    last_heard = "a stray reply 'hello'"
+
+    def read(self, timeout_s: float) -> SampleBatch | None:
+        time.sleep(min(timeout_s, 0.02))
+        if self.state["opens"] == 1 and self.state.get("drop_once"):
+            self.state["drop_once"] = False
+            raise LinkError("cable pulled")
+        return None
+
+
+def test_a_source_that_stays_quiet_is_given_up_across_reconnections() -> None:
+    from devices.acquisition import GaveUpError
+
+    st: dict[str, Any] = {"next": 0, "opens": 0, "closes": 0, "drop_once": True}
+    q: queue.Queue[Any] = queue.Queue()
+    t0 = time.monotonic()
+    acq = AcquisitionThread(lambda: QuietSource(st, 10), q, backoff_s=(0.01,)).start()
+    items = drain_until_end(q)
+    took = time.monotonic() - t0
+    with pytest.raises(
+        GaveUpError, match=r"gave up on quiet://unit: no record for 0\.\d s .* last heard: a stray"
+    ):
+        acq.check()
+    assert 0.5 <= took < 1.5 and acq.reconnects == 1
+    assert kinds(items)[-1] == ERROR_KIND

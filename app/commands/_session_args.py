@@ -137,18 +137,23 @@ class ProgressLine:
         self.every_s_not_tty = every_s_not_tty
         self._last_printed = -1e9
         self._width = 0
+        self._note = ""
 
     def __call__(self, p: Progress) -> None:
         text = (
             f"{p.elapsed_s:7.1f} s  device {p.sensor_s:7.1f} s  {p.samples_per_s:6.0f} samples/s"
             f"  {p.occupied:6d} cells  update {p.updates:5d}  queue {p.queue_depth}"
         )
+        if p.note:
+            text += f"  | {p.note}"
+        # a new note (a stall...) is printed at once, not at the next 10 s line
+        noted, self._note = p.note != self._note, p.note
         if self.tty:
             pad = max(0, self._width - len(text))
             self.stream.write("\r" + text + " " * pad)
             self._width = len(text)
             self.stream.flush()
-        elif p.elapsed_s - self._last_printed >= self.every_s_not_tty:
+        elif noted or p.elapsed_s - self._last_printed >= self.every_s_not_tty:
             self._last_printed = p.elapsed_s
             self.stream.write(text + "\n")
             self.stream.flush()
@@ -209,6 +214,7 @@ def run_session(
     identity: str = "",
     record: bool = True,
     seconds: float | None = None,
+    max_wall_s: float | None = None,
 ) -> int:
     """Open recording + Rerun output, run a `Session`, print the summary; the exit status.
 
@@ -245,6 +251,7 @@ def run_session(
             RerunStreamer(cfg, output.rec),
             recorder=recorder,
             seconds=seconds if seconds is not None else args.seconds,
+            max_wall_s=max_wall_s,
             export=args.export,
             progress=progress,
             stop_event=stop,

@@ -123,6 +123,7 @@ def run(args: argparse.Namespace) -> int:
         poll_hz=cfg.rate_hz,
         table_tilt_deg=args.table_tilt,
         table_tilt_axis_deg=args.table_tilt_axis,
+        model=cfg.virtual_model,
     )
     with server:
         # the device clock runs `speed` times faster, so poll that much faster (wall clock): the
@@ -147,6 +148,8 @@ def run(args: argparse.Namespace) -> int:
                 contact=cfg.contact,
                 hemisphere=cfg.hemisphere,
                 raw_sink=raw,
+                stall_s=cfg.stall_s,
+                give_up_s=cfg.give_up_s,
             )
 
         moving = ", moving" if args.moving else ""

@@ -10,6 +10,9 @@ from typing import Any
 
 from app.commands._session_args import add_session_args, run_session, session_config
 
+#: How far past --seconds of wall-clock time a live session may run (the unit's set-up, ~1 s).
+WALL_GRACE_S = 2.0
+
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register `live`."""
@@ -58,6 +61,11 @@ def run(args: argparse.Namespace) -> int:
             contact=cfg.contact,
             hemisphere=cfg.hemisphere,
             raw_sink=raw,
+            stall_s=cfg.stall_s,
+            give_up_s=cfg.give_up_s,
         )
 
-    return run_session("live", args, cfg, make_source, identity=f"Liberty at {args.port}")
+    # --seconds counts device time, and wall-clock time too: a unit whose clock never starts (or
+    # that sends nothing) cannot keep the session going past it
+    wall = None if args.seconds is None else args.seconds + WALL_GRACE_S
+    return run_session("live", args, cfg, make_source, identity=f"Liberty at {args.port}", max_wall_s=wall)
