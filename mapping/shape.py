@@ -87,6 +87,9 @@ PROFILE_SECTORS = 12
 #: Candidate axes of revolution closer than this (degrees) to the vertical are not tried apart.
 SAME_AXIS_DEG = 5.0
 
+#: Centring steps of the quick profiles that choose the axis of revolution (the full profile: 3).
+PROFILE_SCREEN_ITERATIONS = 1
+
 #: Fewest kept cells for the radial-profile stray test.
 MIN_PROFILE_CELLS = 20
 
@@ -1080,12 +1083,17 @@ def _best_profile(
     best: RevolutionProfile | None = None
     # a moment axis within a few degrees of `up` would give the same profile again
     same = abs(axes @ up) >= math.cos(math.radians(SAME_AXIS_DEG))
-    for a in (up, *axes[~same]):
-        pr = revolution_profile(points, a, cell_cm=cell_cm)
+    candidates = [up, *axes[~same]]
+    if len(candidates) == 1:
+        return revolution_profile(points, up, cell_cm=cell_cm)
+    # the candidates are told apart by a quick profile (one centring step); the best is then
+    # profiled in full
+    for a in candidates:
+        pr = revolution_profile(points, a, cell_cm=cell_cm, iterations=PROFILE_SCREEN_ITERATIONS)
         if best is None or pr.scale_cm < best.scale_cm:
             best = pr
     assert best is not None
-    return best
+    return revolution_profile(points, best.axis, cell_cm=cell_cm)
 
 
 def _outermost(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

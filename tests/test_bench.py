@@ -95,6 +95,7 @@ def test_bench_command_json(capsys: pytest.CaptureFixture[str]) -> None:
                 "1e3",
                 "--replay-samples",
                 "0",
+                "--no-targets",
             ]
         )
         == 0
@@ -132,6 +133,7 @@ def test_bench_end_to_end_processes(capsys: pytest.CaptureFixture[str]) -> None:
                 "0",
                 "--replay-samples",
                 "0",
+                "--no-targets",
             ]
         )
         == 0
@@ -140,3 +142,48 @@ def test_bench_end_to_end_processes(capsys: pytest.CaptureFixture[str]) -> None:
     assert "end to end, 3000 samples CSV: graspmap map" in out
     if octomap_available():
         assert "pyarrow + OctoMap script" in out
+
+
+@pytest.mark.slow
+def test_targets_measure_everything_in_one_run() -> None:
+    from app.bench_targets import format_targets, measure_targets
+
+    res = measure_targets(e2e_sizes=(3000,), study_sessions=2, live_seconds=3.0)
+    e2e = res["end_to_end"][0]
+    assert e2e["samples"] == 3000 and e2e["map_s"] > 0 and e2e["map_peak_bytes"] > 10e6
+    assert res["shape"]["cells"] >= 3000 and res["shape"]["seconds"] > 0
+    # what `map` imports is a fact, not a timing: no optimiser, no Rerun, no scipy without the shape
+    assert res["imports"]["met"], res["imports"]
+    assert "scipy.spatial" in res["imports"]["full"]["scipy"]
+    assert res["study"] == {**res["study"], "sessions": 2, "rows": 2, "failed": 0}
+    live = res["live"]
+    assert live["samples"] == live["expected_samples"] == 16 * 240 * 3
+    assert live["rrd_bytes"] > 0 and live["cpu_save_s"] > 0
+    names = [t["target"] for t in res["targets"]]
+    assert any("peak memory" in n for n in names) and any("logging to Rerun" in n for n in names)
+    assert "targets met:" in format_targets(res)
+
+
+def test_target_verdicts_say_not_met() -> None:
+    from app.bench_targets import format_targets, verdicts
+
+    res = {
+        "end_to_end": [
+            {
+                "samples": 10_000_000,
+                "map_s": 4.0,
+                "script_s": 6.0,
+                "ratio": 4.0 / 6.0,
+                "map_peak_bytes": 900e6,
+                "raw_bytes": 400e6,
+            }
+        ],
+        "shape": {"cells": 3000, "seconds": 0.040, "primitive": "cylinder"},
+    }
+    rows = {r["target"]: r["met"] for r in verdicts(res)}
+    assert rows == {
+        "map 10 M samples vs OctoMap script": False,  # 0.67x, the target is 0.5x
+        "peak memory, map 10 M samples": False,  # 2.25x the raw arrays
+        "shape summary, 3000 occupied cells": True,
+    }
+    assert format_targets({**res, "targets": verdicts(res)}).count("NOT MET") == 2

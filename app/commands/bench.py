@@ -16,20 +16,26 @@ FULL = {
     "loop_samples": 200_000,
     "grid_samples": 2_000_000,
     "octomap_samples": 1_000_000,
-    "e2e_samples": 1_000_000,
+    "e2e_samples": 0,  # the targets below time `map` end to end at 1 M and 10 M
     "repeat": 3,
     "load_rows": 2_600_000,
     "replay_samples": 1_000_000,
+    "target_sizes": "1e6,1e7",
+    "study_sessions": 100,
+    "live_seconds": 600,
 }
 QUICK = {
     "sizes": "1e5,1e6",
     "loop_samples": 20_000,
     "grid_samples": 200_000,
     "octomap_samples": 100_000,
-    "e2e_samples": 200_000,
+    "e2e_samples": 0,
     "repeat": 1,
     "load_rows": 200_000,
     "replay_samples": 100_000,
+    "target_sizes": "2e5",
+    "study_sessions": 10,
+    "live_seconds": 10,
 }
 
 
@@ -72,12 +78,26 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument(
         "--replay-samples", metavar="N", help="samples for the --speed max replay throughput (0: skip)"
     )
+    p.add_argument(
+        "--target-sizes",
+        metavar="N,N",
+        help="sample counts of the end-to-end targets against the OctoMap script "
+        f"(default {FULL['target_sizes']})",
+    )
+    p.add_argument(
+        "--study-sessions", metavar="N", help="sessions of the study target (0: skip; default 100)"
+    )
+    p.add_argument(
+        "--live-seconds", metavar="S", help="seconds of the live 16-station target (0: skip; default 600)"
+    )
+    p.add_argument("--no-targets", action="store_true", help="skip the targets (met / not met)")
+    p.add_argument("--targets-only", action="store_true", help="only the targets")
     p.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
     """Run the benchmark and print the table (or JSON) on stdout; progress on stderr."""
-    from app.bench import format_table, run_bench
+    from app.bench import format_table
 
     base = QUICK if args.quick else FULL
     sizes = [_count("sizes", s) for s in (args.sizes or base["sizes"]).split(",") if s.strip()]
@@ -91,7 +111,41 @@ def run(args: argparse.Namespace) -> int:
     loop = pick("loop_samples")
     if loop < 1:
         raise ConfigError("--loop-samples is 0, expected at least 1")
-    res = run_bench(
+
+    def say(what: str) -> None:
+        print(f"graspmap bench: {what}", file=sys.stderr, flush=True)
+
+    res: dict[str, Any] = {}
+    if not args.targets_only:
+        res = _measurements(args, sizes, loop, pick, say)
+    if not args.no_targets:
+        from app.bench_targets import format_targets, measure_targets
+
+        text = args.target_sizes or base["target_sizes"]
+        targets = measure_targets(
+            e2e_sizes=[_count("target-sizes", t) for t in str(text).split(",") if t.strip()],
+            study_sessions=pick("study_sessions"),
+            live_seconds=float(pick("live_seconds")),
+            repeat=max(1, pick("repeat")),
+            progress=say,
+        )
+        res["targets"] = targets
+    if args.json:
+        print(json.dumps(res, indent=2))
+        return 0
+    parts = [] if args.targets_only else [format_table(res)]
+    if "targets" in res:
+        parts.append(format_targets(res["targets"]))
+    print("\n\n".join(parts))
+    return 0
+
+
+def _measurements(
+    args: argparse.Namespace, sizes: list[int], loop: int, pick: Any, say: Any
+) -> dict[str, Any]:
+    from app.bench import run_bench
+
+    return run_bench(
         sizes,
         loop_samples=loop,
         grid_samples=max(1, pick("grid_samples")),
@@ -100,7 +154,5 @@ def run(args: argparse.Namespace) -> int:
         repeat=max(1, pick("repeat")),
         load_rows=pick("load_rows"),
         replay_samples=pick("replay_samples"),
-        progress=lambda what: print(f"graspmap bench: {what}", file=sys.stderr, flush=True),
+        progress=say,
     )
-    print(json.dumps(res, indent=2) if args.json else format_table(res))
-    return 0
