@@ -101,7 +101,7 @@ def map_session(path: Path, options: argparse.Namespace) -> dict[str, Any]:
         row["error"] = f"{type(err).__name__}: {err}"
     else:
         pmap = done.pmap
-        c = pmap.centroid_tracker_cm()
+        c = done.cfg.workspace().to_tracker(pmap.centroid_ws_cm()[None])[0]
         row.update(
             samples_read=done.loaded.rows,
             samples_used=done.totals.used,
