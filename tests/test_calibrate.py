@@ -108,3 +108,32 @@ def test_merge_replaces_appends_creates_and_refuses(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match=r"cannot merge .* the file is unchanged"):
         merge_toml_table(inline, "tip_offset_cm", {"2": [0.0, 0.0, -1.0]})
     assert inline.read_text() == "tip_offset_cm = { 1 = [0.0, 0.0, -1.0] }\n"
+
+
+def test_live_pivot_against_simulate_over_tcp(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """`graspmap simulate --glove 1 --pivot 3` in another process, calibrated over socket://."""
+    import signal
+    import subprocess
+    import sys
+
+    argv = [sys.executable, "-m", "app", "simulate", "--listen", "127.0.0.1:0", "--speed", "10"]
+    proc = subprocess.Popen(
+        [*argv, "--glove", "1.0", "--pivot", "3"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+    )
+    try:
+        url = proc.stdout.readline().strip()  # type: ignore[union-attr]
+        assert url.startswith("socket://127.0.0.1:")
+        assert main(["calibrate", "pivot", "--port", url, "--station", "3", "--seconds", "8", "--json"]) == 0
+        doc = json.loads(capsys.readouterr().out)
+        assert np.linalg.norm(np.array(doc["tip_offset_cm"]) - [0.0, 0.0, -1.0]) < 0.1
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout=5)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()

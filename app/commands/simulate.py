@@ -93,6 +93,18 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[
         "or the drop / stall time in simulated seconds)",
     )
     p.add_argument(
+        "--glove", type=float, default=0.0, metavar="CM", help="coils CM from the touching pads (default 0)"
+    )
+    p.add_argument(
+        "--pivot", type=int, metavar="N", help="station N rests in a dimple and rocks (for calibrate pivot)"
+    )
+    p.add_argument(
+        "--pivot-deg", type=float, default=40.0, metavar="DEG", help="the pivot's rocking range (default 40)"
+    )
+    p.add_argument(
+        "--stylus", type=int, metavar="N", help="station N is a stylus with factory tip offsets (answers N)"
+    )
+    p.add_argument(
         "--model",
         default="standard",
         choices=sorted(MODELS),
@@ -124,6 +136,10 @@ def run(args: argparse.Namespace) -> int:
         table_tilt_deg=args.table_tilt,
         table_tilt_axis_deg=args.table_tilt_axis,
         touch_table=args.touch_table,
+        glove_offset_cm=args.glove,
+        pivot_station=args.pivot,
+        pivot_rocking_deg=args.pivot_deg,
+        stylus_station=args.stylus,
     )
     log.info("virtual Liberty: %r", server.device)
     log.info("virtual Liberty listening; open %s (Ctrl-C stops)", server.url)
