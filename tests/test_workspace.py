@@ -216,3 +216,31 @@ def test_virtual_touches_hold_still_on_the_table_and_lift_between() -> None:
     fit = calibrate_table(times, tip)
     assert len(fit.touches) == len(touches.points_cm)
     np.testing.assert_allclose(fit.point_cm, touches.points_cm.mean(axis=0), atol=1e-6)
+
+
+def test_the_touching_stations_tip_offset_applies(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    """A coil 1 cm up the finger from the pad: with `[tip_offset_cm]` the table is where the pads touch."""
+    import json
+
+    from app.cli import main
+    from mapping.transforms import quat_wxyz_from_rotation, rotation_from_euler_deg
+
+    t, pad = touch_track(SQUARE, noise_cm=0.02)
+    r = rotation_from_euler_deg([20.0, 35.0, -10.0])  # tracker_from_sensor, held still
+    offset = np.array([0.0, 0.0, -1.0])  # the pad in the sensor frame
+    coil = pad - r @ offset
+    q = quat_wxyz_from_rotation(r)
+    rows = ["time_s,sensor,x_cm,y_cm,z_cm,qw,qx,qy,qz"]
+    for ti, p in zip(t.tolist(), coil.tolist(), strict=True):
+        rows.append(",".join(repr(v) for v in (ti, 2, *p, *q.tolist())))
+    rec = tmp_path / "touches.csv"
+    rec.write_text("\n".join(rows) + "\n")
+    cfg = tmp_path / "tip.toml"
+    cfg.write_text("[tip_offset_cm]\n2 = [0.0, 0.0, -1.0]\n")
+    results = {}
+    for name, extra in (("pad", ["--config", str(cfg)]), ("coil", [])):
+        assert main(["calibrate", "workspace", str(rec), "--station", "2", "--json", *extra]) == 0
+        results[name] = json.loads(capsys.readouterr().out)
+    np.testing.assert_allclose(results["pad"]["table_point_cm"], SQUARE.mean(axis=0), atol=0.05)
+    lifted = np.asarray(results["coil"]["table_point_cm"]) - SQUARE.mean(axis=0)
+    np.testing.assert_allclose(lifted, -(r @ offset), atol=0.05)  # without it: the coil's plane
