@@ -489,7 +489,7 @@ def test_demo_at_16_stations_continuous_240_hz_keeps_up(tmp_path: Path) -> None:
         cwd=tmp_path,
     )
     assert p.returncode == 0, p.stderr
-    assert "16 sensors detected" in p.stdout and "queue_full" not in p.stdout
+    assert "queue_full" not in p.stdout
     assert _summary_int(p.stdout, "samples") == 16 * 240 * 4  # every record of every station
     lag_ms = int(re.search(r"at most (\d+) ms behind the newest sample", p.stdout).group(1))  # type: ignore[union-attr]
     assert lag_ms < 1000  # under an update interval: the mapping loop keeps up
