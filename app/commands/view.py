@@ -6,15 +6,26 @@ Spawns the native viewer; `--serve` serves the file to the web viewer instead (n
 from __future__ import annotations
 
 import argparse
-import subprocess
+import signal
 import sys
 import tempfile
 from pathlib import Path
 from typing import Any
 from urllib.parse import quote
 
+from app import guarded_child
 from app.config import ConfigError, load_config
-from app.sinks import APP_ID, DEFAULT_GRPC_PORT, DEFAULT_WEB_PORT, free_port, has_display
+from app.sinks import (
+    APP_ID,
+    DEFAULT_GRPC_PORT,
+    DEFAULT_WEB_PORT,
+    add_bind_arg,
+    check_bind,
+    check_port_free,
+    free_port,
+    has_display,
+    url_host,
+)
 from app.streaming import make_blueprint
 
 
@@ -47,20 +58,43 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         default=DEFAULT_WEB_PORT,
         help="web viewer port with --serve (0 = any free port)",
     )
+    add_bind_arg(p)
     p.set_defaults(run=run)
     return p
 
 
+def check_rrd(rrd: Path) -> None:
+    """Raise ConfigError unless `rrd` is a Rerun recording holding at least one chunk.
+
+    Reads only the start of the file, so a session that was killed (no footer) still opens.
+    """
+    from rerun.chunk import RrdReader
+
+    if not rrd.is_file():
+        raise ConfigError(f"recording {rrd} does not exist, expected an .rrd file")
+    try:
+        first = next(iter(RrdReader(str(rrd)).stream()), None)
+    except (RuntimeError, OSError, ValueError) as err:
+        raise ConfigError(f"recording {rrd} is not a readable .rrd file ({err})") from None
+    if first is None:
+        raise ConfigError(f"recording {rrd} holds no data, expected a recording saved by a session")
+
+
+class _Terminated(Exception):
+    """SIGTERM arrived: end like Ctrl-C (servers stopped, temporary folder removed)."""
+
+
 def viewer_command(
-    rrd: Path, blueprint_rbl: Path, *, serve: bool, grpc_port: int, web_port: int
+    rrd: Path, blueprint_rbl: Path, *, serve: bool, grpc_port: int, web_port: int, bind: str = "127.0.0.1"
 ) -> list[str]:
-    """The `rerun` CLI invocation that shows `rrd` with the blueprint file `blueprint_rbl`."""
-    cmd = [sys.executable, "-m", "rerun_cli", str(rrd), str(blueprint_rbl)]
+    """The `rerun` invocation that shows `rrd` with the blueprint file `blueprint_rbl` (the binary
+    itself, not its Python wrapper, so stopping it stops the viewer and its servers)."""
+    cmd = [str(guarded_child.rerun_binary()), str(rrd), str(blueprint_rbl)]
     if serve:
         cmd += [
             "--serve-web",
             "--bind",
-            "127.0.0.1",
+            bind,
             "--port",
             str(grpc_port),
             "--web-viewer-port",
@@ -70,10 +104,9 @@ def viewer_command(
 
 
 def run(args: argparse.Namespace) -> int:
-    """Spawn (or serve) the viewer on the file and wait for it to exit."""
+    """Spawn (or serve) the viewer on the file and wait for it to exit (or for Ctrl-C / SIGTERM)."""
     rrd: Path = args.rrd
-    if not rrd.is_file():
-        raise ConfigError(f"recording {rrd} does not exist, expected an .rrd file")
+    check_rrd(rrd)
     config = args.config
     if config is None and (rrd.parent / "session.toml").exists():
         config = rrd.parent / "session.toml"
@@ -85,19 +118,42 @@ def run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 2
-    grpc_port = args.grpc_port or free_port()
-    web_port = args.web_port or free_port()
-    with tempfile.TemporaryDirectory(prefix="graspmap-view-") as tmp:
-        rbl = Path(tmp) / "graspmap.rbl"
-        make_blueprint(cfg).save(APP_ID, rbl)
-        cmd = viewer_command(rrd, rbl, serve=args.serve, grpc_port=grpc_port, web_port=web_port)
-        if args.serve:
-            uri = quote(f"rerun+http://127.0.0.1:{grpc_port}/proxy", safe="")
-            print(
-                f"graspmap view: web viewer: http://127.0.0.1:{web_port}/?url={uri} (Ctrl-C to stop)",
-                file=sys.stderr,
+    bind = str(args.bind)
+    if args.serve:
+        warning = check_bind(bind)
+        if warning:
+            print(f"graspmap view: {warning}", file=sys.stderr)
+    grpc_port = args.grpc_port or free_port(bind)
+    web_port = args.web_port or free_port(bind)
+    if args.serve:
+        check_port_free(bind, grpc_port, "--grpc-port")
+        check_port_free(bind, web_port, "--web-port")
+    previous = signal.getsignal(signal.SIGTERM)
+
+    def terminated(*_: object) -> None:
+        raise _Terminated
+
+    signal.signal(signal.SIGTERM, terminated)
+    try:
+        with tempfile.TemporaryDirectory(prefix="graspmap-view-") as tmp:
+            rbl = Path(tmp) / "graspmap.rbl"
+            make_blueprint(cfg).save(APP_ID, rbl)
+            cmd = viewer_command(
+                rrd, rbl, serve=args.serve, grpc_port=grpc_port, web_port=web_port, bind=bind
             )
-        try:
-            return subprocess.call(cmd)
-        except KeyboardInterrupt:
-            return 0
+            if args.serve:
+                host = url_host(bind)
+                uri = quote(f"rerun+http://{host}:{grpc_port}/proxy", safe="")
+                print(
+                    f"graspmap view: web viewer: http://{host}:{web_port}/?url={uri} (Ctrl-C to stop)",
+                    file=sys.stderr,
+                )
+            proc = guarded_child.start(cmd)
+            try:
+                return proc.wait()
+            except (KeyboardInterrupt, _Terminated):
+                return 0
+            finally:
+                guarded_child.stop(proc)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
