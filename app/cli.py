@@ -61,6 +61,16 @@ def _named_command(argv: Sequence[str]) -> str | None:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the `graspmap` console script."""
     argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:
+        # Ctrl-C while the command's modules are still importing (rerun, scipy: about a second)
+        named = _named_command(argv)
+        print(f"graspmap{' ' + named if named else ''}: interrupted", file=sys.stderr)
+        return 130
+
+
+def _main(argv: list[str]) -> int:
     named = _named_command(argv)
     parser = build_parser(None if named is None else (named,))
     args = parser.parse_args(argv)

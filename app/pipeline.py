@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from app.config import ConfigError, ExperimentConfig
+from app.interrupts import InterruptShield
 from app.preprocess import Prepared, SamplePreprocessor
 from app.streaming import MapSnapshot, RerunStreamer
 from devices.samples import DeviceEvent, SampleBatch
@@ -90,6 +91,7 @@ class SessionResult:
     session_dir: Path | None = None
     shape: ShapeReport | None = None  # mapping.shape.measure of the final map (workspace frame)
     sources: dict[str, int] = field(default_factory=dict)  # occupied cells per fusion source
+    interrupts_during_finish: int = 0  # Ctrl-C / SIGTERM counted (not raised) while finishing
     # how far the mapping loop fell behind the samples: at each update, host seconds since the
     # newest sample drained so far arrived (a loop that keeps up stays well under an interval)
     lag_s_max: float = 0.0
@@ -227,9 +229,12 @@ class Session:
 
         # what the loop will import on first use (scipy, about a second on a busy machine), imported
         # before the samples flow: imported mid-session, it would stall an update by that long
-        if self.shell and self.streamer.enabled:
+        # (also so that a Ctrl-C cannot land inside a half-done import during the finish)
+        if (self.shell and self.streamer.enabled) or self.export is not None:
             importlib.import_module("mapping.spherical")
         importlib.import_module("mapping.shape")  # the shape at the end, and every shape_period_s
+        if self.export is not None:
+            importlib.import_module("app.export")
 
         res = self.result
         t0 = time.monotonic()
@@ -277,7 +282,11 @@ class Session:
             res.ended_by = "error"
             log.debug("session ended by an error", exc_info=True)
         finally:
-            self._finish(acq, t0)
+            # a second Ctrl-C (or SIGTERM) during the finish is counted, not raised: stopping
+            # acquisition, closing the recording and the export always run to their end
+            with InterruptShield() as shield:
+                self._finish(acq, t0)
+            res.interrupts_during_finish = shield.count
         return res
 
     def _source_ended(self, acq: Any) -> bool:

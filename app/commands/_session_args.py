@@ -27,6 +27,7 @@ from app.config import (
     with_tip_offsets,
 )
 from app.errors import KNOWN_ERRORS
+from app.interrupts import InterruptShield
 from app.pipeline import Progress, Session, SessionResult
 from app.sinks import add_sink_args, open_output
 from app.streaming import RerunStreamer, make_blueprint
@@ -269,26 +270,33 @@ def run_session(
         raise
     previous = _sigterm_stops(stop)
     try:
-        res = session.run()
+        try:
+            res = session.run()
+        finally:
+            # the .rrd gets its footer and the summary is printed whatever Ctrl-C comes meanwhile
+            with InterruptShield() as shield:
+                if progress is not None:
+                    progress.end()
+                output.close()
+        with shield:
+            print(format_summary(name, res, cfg, output.save_path))
+            if res.error is not None:
+                known = isinstance(res.error, KNOWN_ERRORS)
+                kind = "" if known else f"{type(res.error).__name__}: "
+                print(
+                    f"graspmap {name}: error: the session was ended by {kind}{res.error} "
+                    f"(what was acquired is saved)",
+                    file=sys.stderr,
+                )
+        # a Ctrl-C given while the session was finishing means "quit": no waiting for viewers
+        again = res.interrupts_during_finish + shield.count
+        if output.serving and res.error is None and not again:
+            print(f"graspmap {name}: still serving {output.web_url} - press Ctrl-C to quit", file=sys.stderr)
+            with contextlib.suppress(KeyboardInterrupt):
+                _wait_forever(stop)
     finally:
-        if progress is not None:
-            progress.end()
-        output.close()
-    print(format_summary(name, res, cfg, output.save_path))
-    if res.error is not None:
-        known = isinstance(res.error, KNOWN_ERRORS)
-        kind = "" if known else f"{type(res.error).__name__}: "
-        print(
-            f"graspmap {name}: error: the session was ended by {kind}{res.error} "
-            f"(what was acquired is saved)",
-            file=sys.stderr,
-        )
-    if output.serving and res.error is None:
-        print(f"graspmap {name}: still serving {output.web_url} - press Ctrl-C to quit", file=sys.stderr)
-        with contextlib.suppress(KeyboardInterrupt):
-            _wait_forever(stop)
-    _restore_sigterm(previous)
-    output.shutdown()
+        _restore_sigterm(previous)
+        output.shutdown()
     if res.error is not None:
         return 2 if isinstance(res.error, KNOWN_ERRORS) else 1
     return 0

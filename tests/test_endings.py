@@ -1,0 +1,124 @@
+"""Ctrl-C at any moment: during start-up it prints one line, during the finish it is counted, not
+raised, so the recording is closed after acquisition stopped and the export is written."""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+import tomllib
+from pathlib import Path
+
+import numpy as np
+from test_pipeline import _write_csv
+
+from app.config import ExperimentConfig, config_to_toml
+from app.pipeline import Session
+from app.streaming import RerunStreamer
+from devices.io.recorder import SessionRecorder
+from devices.replay import ReplaySource
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+class _InterruptedWhileClosing(SessionRecorder):
+    """A recorder that gets Ctrl-C at the start of its close (as a user pressing it again)."""
+
+    def close(self) -> None:
+        os.kill(os.getpid(), signal.SIGINT)
+        super().close()
+
+
+class _InterruptedWhileUpdating(RerunStreamer):
+    """A streamer that gets Ctrl-C during the last map update."""
+
+    def log_update(self, snap) -> None:  # type: ignore[no-untyped-def]
+        if self.final_seen:
+            os.kill(os.getpid(), signal.SIGINT)
+        super().log_update(snap)
+
+    final_seen = False
+
+
+def test_ctrl_c_during_the_finish_cuts_no_step(tmp_path: Path) -> None:
+    cfg = ExperimentConfig()
+    csv = _write_csv(tmp_path / "in.csv", seconds=6.0)
+    rec = _InterruptedWhileClosing(tmp_path / "s", config_toml=config_to_toml(cfg), identity="t")
+    streamer = _InterruptedWhileUpdating(cfg, None)
+    session = Session(
+        cfg, lambda: ReplaySource(csv, speed=math.inf), streamer, recorder=rec, export=tmp_path / "m.npz"
+    )
+    original = session._final_update
+
+    def final_update() -> None:
+        streamer.final_seen = True
+        original()
+
+    session._final_update = final_update  # type: ignore[method-assign]
+    res = session.run()
+    assert res.error is None and res.interrupts_during_finish == 2
+    assert rec.closed  # the close ran to its end after the interrupt
+    toml = tomllib.loads((tmp_path / "s" / "session.toml").read_text())
+    assert "end_time" in toml["session"] and toml["session"]["rows"] == res.samples_received
+    with np.load(tmp_path / "m.npz") as z:  # the last update and the export ran whole
+        assert int(z["samples_used"]) == res.samples_used > 0
+        assert int(z["occupied_count"]) == res.occupied_count
+    assert res.shape is not None
+
+
+def _demo(
+    tmp_path: Path, name: str, *extra: str, python: tuple[str, ...] = ("-m", "app")
+) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [
+            *(sys.executable, *python, "demo", "--speed", "6", "--headless", "--no-progress"),
+            *("--record", str(tmp_path / name), *extra),
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+#: `python -m app`, saying on stderr when the interpreter is up and graspmap starts to import
+#: (a Ctrl-C before that lands in Python's own start-up and runpy, which are not ours to handle)
+STARTED = (
+    "-c",
+    "import runpy, sys, app; print('started', file=sys.stderr, flush=True); "
+    "sys.argv[0] = 'graspmap'; runpy.run_module('app', run_name='__main__')",
+)
+
+
+def test_ctrl_c_during_start_up_prints_no_traceback(tmp_path: Path) -> None:
+    for i, delay in enumerate((0.0, 0.2, 0.5, 1.0)):
+        proc = _demo(tmp_path, f"s{i}", "--seconds", "30", python=STARTED)
+        assert proc.stderr is not None and proc.stderr.readline().strip() == "started"
+        time.sleep(delay)  # the moment of the Ctrl-C: within the imports and the set-up
+        proc.send_signal(signal.SIGINT)
+        _out, err = proc.communicate(timeout=120)
+        assert "Traceback" not in err, f"Ctrl-C {delay} s into start-up:\n{err}"
+        assert proc.returncode in (0, 130), err
+
+
+def test_repeated_ctrl_c_while_finishing_loses_nothing(tmp_path: Path) -> None:
+    proc = _demo(tmp_path, "s", "--seconds", "60", "--export", str(tmp_path / "m.npz"))
+    assert proc.stderr is not None
+    deadline = time.monotonic() + 90
+    for line in proc.stderr:
+        if "configured:" in line or time.monotonic() > deadline:
+            break
+    time.sleep(2.0)  # a few seconds of samples
+    for _ in range(4):  # Ctrl-C, then three more while the session is finishing
+        proc.send_signal(signal.SIGINT)
+        time.sleep(0.25)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    assert "Traceback" not in err and "session ended (ctrl-c)" in out
+    with np.load(tmp_path / "m.npz") as z:
+        assert int(z["samples_used"]) > 0
+    toml = tomllib.loads((tmp_path / "s" / "session.toml").read_text())
+    assert "end_time" in toml["session"]
