@@ -10,6 +10,7 @@ import argparse
 import importlib
 import logging
 import sys
+import warnings
 from collections.abc import Sequence
 
 from app.errors import KNOWN_ERRORS
@@ -74,6 +75,10 @@ def _main(argv: list[str]) -> int:
     named = _named_command(argv)
     parser = build_parser(None if named is None else (named,))
     args = parser.parse_args(argv)
+    if not args.debug:
+        # a numeric edge case (an empty slice, a NaN) is handled where it matters and reported in
+        # words; numpy's own two-line RuntimeWarning would only confuse (--debug shows it)
+        warnings.filterwarnings("ignore", category=RuntimeWarning)
     logging.basicConfig(
         level=logging.DEBUG if args.debug else logging.INFO,
         format="%(levelname)s %(name)s: %(message)s",

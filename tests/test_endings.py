@@ -84,12 +84,13 @@ def _demo(
     )
 
 
-#: `python -m app`, saying on stderr when the interpreter is up and graspmap starts to import
-#: (a Ctrl-C before that lands in Python's own start-up and runpy, which are not ours to handle)
+#: The `graspmap` console script (import app.cli, call main), saying on stderr when main starts:
+#: a Ctrl-C before that lands in Python's own start-up, which is not ours to handle; after it
+#: come the command's imports (numpy, scipy, rerun: about a second) and the session's set-up.
 STARTED = (
     "-c",
-    "import runpy, sys, app; print('started', file=sys.stderr, flush=True); "
-    "sys.argv[0] = 'graspmap'; runpy.run_module('app', run_name='__main__')",
+    "import sys, app.cli; print('started', file=sys.stderr, flush=True); "
+    "sys.exit(app.cli.main(sys.argv[1:]))",
 )
 
 

@@ -36,6 +36,10 @@ EULER_COLUMNS: tuple[str, ...] = ("az_deg", "el_deg", "roll_deg")
 
 _FLOAT_COLUMNS = frozenset(("time_s", "x_cm", "y_cm", "z_cm", *QUAT_COLUMNS, *EULER_COLUMNS))
 _CHUNK_BYTES = 32 << 20  # parse in pieces this large so long loads can report progress
+#: Longest field the careful pass accepts: a number never needs more (exact doubles take <= 25).
+MAX_FIELD_CHARS = 100
+#: Liberty stations are numbered 1-16.
+MAX_STATION = 16
 _BLOCK_BYTES = 4 << 20  # pyarrow's unit of parallel work inside a piece
 
 
@@ -159,6 +163,11 @@ class _Careful:
             )
         for col, i in self.wanted.items():
             v = fields[i]
+            if len(v) > MAX_FIELD_CHARS:
+                raise RecordingError(
+                    f"{where}: {col} is {len(v)} characters long ({_quote(v.strip())}), expected a "
+                    f"number of at most {MAX_FIELD_CHARS} characters"
+                )
             if not _is_number(v):
                 expected = "a station number (an integer)" if col == "sensor" else "a number"
                 raise RecordingError(f"{where}: {col} is {_quote(v.strip())}, expected {expected}")
@@ -170,6 +179,10 @@ class _Careful:
                 raise RecordingError(f"{where}: {col} is {_quote(v.strip())}, expected {expected}")
             if col == "flags" and not 0 <= f <= 255:
                 raise RecordingError(f"{where}: flags is {v.strip()!r}, expected an error byte 0-255")
+            if col == "sensor" and not 1 <= f <= MAX_STATION:
+                raise RecordingError(
+                    f"{where}: sensor is {_quote(v.strip())}, expected a station number 1-{MAX_STATION}"
+                )
 
 
 def _line_numbers_of_rows(data: np.ndarray, body_start: int, first_line: int, rows: np.ndarray) -> np.ndarray:
@@ -285,7 +298,10 @@ def load_samples(path: str | Path, progress: Callable[[float], None] | None = No
         except (pa.ArrowInvalid, pa.ArrowTypeError) as err:
             first_line = 2 + int(np.count_nonzero(data[body_start:a] == 10))
             careful.check(bytes(data[a:b]), first_line)
-            raise RecordingError(f"{name}: cannot parse ({err}), expected numeric CSV") from err
+            last_line = first_line + int(np.count_nonzero(data[a:b] == 10))
+            raise RecordingError(
+                f"lines {first_line}-{last_line} of {name}: cannot parse ({err}), expected numeric CSV"
+            ) from err
         bad_station = acc.add(table, bytes_done=b - body_start)
         del table  # arrow's pool reuses this piece's memory for the next one
         _release_pages(mm, a, b)
@@ -297,6 +313,15 @@ def load_samples(path: str | Path, progress: Callable[[float], None] | None = No
             progress((b - body_start) / max(1, body_end - body_start))
     out = acc.result()
     rows = acc.n
+    station = out["sensor"]
+    if rows and (int(station.min()) < 1 or int(station.max()) > MAX_STATION):
+        # beyond int64 the float fallback wraps: every such value also lands outside 1-16
+        first = int(np.flatnonzero((station < 1) | (station > MAX_STATION))[0])
+        lineno = int(_line_numbers_of_rows(data[:body_end], body_start, 2, np.array([first]))[0])
+        careful.check_line(_line_text(data, body_start, lineno), lineno)
+        raise RecordingError(
+            f"line {lineno} of {name}: sensor is out of range, expected a station 1-{MAX_STATION}"
+        )
     t_s, xyz = out["time_s"], out["xyz"]
     # one cheap pass over contiguous memory first; the per-row mask only when something is off
     if np.isfinite(t_s).all() and np.isfinite(xyz).all():
@@ -460,6 +485,7 @@ class _Accumulator:
                 k = len(values)
                 if c == "sensor" and values.dtype.kind == "f":
                     wrong = ~np.isfinite(values) | (values != np.round(values))
+                    wrong |= (values < 1) | (values > MAX_STATION)  # also keeps the cast exact
                     if wrong.any() and bad is None:
                         bad = at + int(np.flatnonzero(wrong)[0])
                         values = np.where(wrong, 0.0, values)

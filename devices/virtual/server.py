@@ -8,9 +8,11 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import select
 import socket
 import threading
+import time
 from types import TracebackType
 from typing import Any
 
@@ -20,6 +22,13 @@ from devices.virtual.device import VirtualLiberty
 log = logging.getLogger(__name__)
 
 _IDLE_WAIT_S = 0.05  # longest the serving loop sleeps when the unit has nothing to send
+#: What a client gets while another one is being served.
+BUSY_MESSAGE = (
+    b"graspmap simulate: busy: this port serves one client at a time and another client is "
+    b"connected; close that one, or start another simulate on another port\r\n"
+)
+#: How long a turned-away client's connection stays open (s), so it can read the text.
+TURN_AWAY_S = 5.0
 _MIN_WAIT_S = 0.002  # shortest: batches continuous cycles instead of waking for each one
 
 
@@ -49,6 +58,7 @@ class VirtualLibertyServer:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._client: socket.socket | None = None
+        self._turned_away: list[tuple[float, socket.socket]] = []  # (close at, socket)
         self.connections = 0
         self.drops = 0
         self.error: BaseException | None = None
@@ -90,6 +100,7 @@ class VirtualLibertyServer:
                 reason = self._serve_client(conn)
             finally:
                 self._client = None
+                self._close_turned_away(math.inf)
                 with contextlib.suppress(OSError):
                     conn.shutdown(socket.SHUT_RDWR)
                 conn.close()
@@ -111,8 +122,18 @@ class VirtualLibertyServer:
             elif dev.continuous:
                 wait = _MIN_WAIT_S
             try:
-                readable, _, _ = select.select([conn], [], [], wait)
-                if readable:
+                others = [x for _, x in self._turned_away]
+                readable, _, _ = select.select([conn, self._listener, *others], [], [], wait)
+                if self._listener in readable and conn not in readable:
+                    # a client that closed and reconnects at once: its new connection can be
+                    # waiting before its old one's end is read; serve it, do not turn it away
+                    if _at_eof(conn):
+                        return "disconnected"
+                    self._turn_away()
+                if self._turned_away:
+                    self._answer_turned_away(readable)
+                    self._close_turned_away(time.monotonic())
+                if conn in readable:
                     data = conn.recv(4096)
                     if not data:
                         return "disconnected"
@@ -125,6 +146,39 @@ class VirtualLibertyServer:
             except OSError as err:
                 return f"lost ({err})"
         return "closed by the server"
+
+    def _turn_away(self) -> None:
+        """Tell a second client why it gets no Liberty (one client at a time), then close it.
+
+        The text is the answer to each of its queries, so its driver quotes it.
+        """
+        try:
+            extra, peer = self._listener.accept()
+        except OSError:
+            return
+        log.info("virtual Liberty: client %s:%s turned away (busy with another client)", *peer[:2])
+        extra.settimeout(1.0)
+        # kept open a while, answering whatever it sends with the text: a driver empties its input
+        # when it opens the port, and one reading up to end-of-file would drop the text with it
+        self._turned_away.append((time.monotonic() + TURN_AWAY_S, extra))
+
+    def _answer_turned_away(self, readable: list[socket.socket]) -> None:
+        for _, extra in self._turned_away:
+            if extra in readable:
+                with contextlib.suppress(OSError):
+                    if extra.recv(4096):
+                        extra.sendall(BUSY_MESSAGE)
+
+    def _close_turned_away(self, now: float) -> None:
+        keep = []
+        for deadline, extra in self._turned_away:
+            if now >= deadline or self._stop.is_set():
+                with contextlib.suppress(OSError):
+                    extra.shutdown(socket.SHUT_RDWR)
+                extra.close()
+            else:
+                keep.append((deadline, extra))
+        self._turned_away = keep
 
     def close(self, timeout_s: float = 2.0) -> None:
         """Stop serving, close the sockets and join the thread."""
@@ -146,3 +200,17 @@ class VirtualLibertyServer:
         self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
     ) -> None:
         self.close()
+
+
+def _at_eof(conn: socket.socket) -> bool:
+    """True when the peer has closed `conn` and nothing is left to read (peeks, does not block)."""
+    timeout = conn.gettimeout()
+    conn.settimeout(0.0)  # with a timeout, Python would wait for data before peeking
+    try:
+        return conn.recv(1, socket.MSG_PEEK) == b""
+    except (BlockingIOError, InterruptedError, TimeoutError):
+        return False
+    except OSError:
+        return True
+    finally:
+        conn.settimeout(timeout)
