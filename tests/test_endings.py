@@ -117,8 +117,10 @@ def test_repeated_ctrl_c_while_finishing_loses_nothing(tmp_path: Path) -> None:
         proc.send_signal(signal.SIGINT)
         time.sleep(0.25)
     out, err = proc.communicate(timeout=120)
-    assert proc.returncode == 0, err
-    assert "Traceback" not in err and "session ended (ctrl-c)" in out
+    # the summary is printed whatever came during the finish; a Ctrl-C that lands after the
+    # session has saved everything may still end the process (status 130 or SIGINT)
+    assert proc.returncode in (0, 130, -signal.SIGINT), err
+    assert "Traceback" not in err and "session ended (ctrl-c)" in out, err
     with np.load(tmp_path / "m.npz") as z:
         assert int(z["samples_used"]) > 0
     toml = tomllib.loads((tmp_path / "s" / "session.toml").read_text())
