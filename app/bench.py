@@ -360,6 +360,73 @@ def time_end_to_end(n: int, repeat: int = 1) -> dict[str, Any]:
     return out
 
 
+def time_usb(seconds: float, stations: int = 16, speed: float = 1.0) -> dict[str, Any]:
+    """The driver over `liberty-usb://` against the pyusb test backend: `stations` at 240 Hz for
+    `seconds` (wall) with the unit's clock at `speed` (1 = real time; more offers more than a real
+    unit can, to find the path's ceiling). Row: samples delivered; note: bytes/s and missed frames."""
+    from devices.driver import LibertyDriver
+    from devices.urlhandler.liberty_usb import register_backend, unregister_backend
+    from devices.urlhandler.usb_virtual import VirtualUsbBackend, VirtualUsbUnit
+    from devices.virtual.device import VirtualLiberty
+
+    sts = tuple(range(1, stations + 1))
+    unit = VirtualUsbUnit(VirtualLiberty(stations=sts, speed=speed, seed=0), serial="BENCH")
+    name = f"bench-{id(unit)}"
+    register_backend(name, VirtualUsbBackend([unit]))
+    try:
+        with LibertyDriver(f"liberty-usb://?backend={name}", stations=sts, continuous_hz=240) as d:
+            d.events()
+            bytes0 = unit.stats["in_bytes"]
+            n = 0
+            t0 = time.perf_counter()
+            while time.perf_counter() - t0 < seconds:
+                batch = d.read(0.05)
+                n += 0 if batch is None else len(batch)
+            took = time.perf_counter() - t0
+            moved = unit.stats["in_bytes"] - bytes0
+            missed = d.missed_frames
+    finally:
+        unregister_backend(name)
+    offered = stations * 240 * speed
+    row = _row(
+        f"liberty-usb:// {stations} st x 240 Hz x{speed:g}",
+        n,
+        took,
+        f"{moved / took / 1e3:.0f} kB/s through the handler, {missed} frames missed, "
+        f"{offered:.0f} records/s offered",
+    )
+    row.update(bytes_per_s=moved / took, missed_frames=missed, offered_per_s=offered)
+    return row
+
+
+def time_usb_ceiling(seconds: float) -> dict[str, Any]:
+    """Raw bytes through the `liberty-usb://` handler (pyusb, the test backend) from a unit that
+    always has 16 kB ready: the handler's own ceiling, no protocol work. Row: bytes as samples."""
+    import serial
+
+    from devices import urlhandler
+    from devices.urlhandler.liberty_usb import READ_SIZE, register_backend, unregister_backend
+    from devices.urlhandler.usb_virtual import Firehose, VirtualUsbBackend, VirtualUsbUnit
+
+    urlhandler.register()
+    unit = VirtualUsbUnit(Firehose(bytes(range(256)) * (READ_SIZE // 256)), serial="FIREHOSE")
+    name = f"bench-{id(unit)}"
+    register_backend(name, VirtualUsbBackend([unit]))
+    try:
+        port = serial.serial_for_url(f"liberty-usb://?backend={name}", timeout=0.1)
+        n = 0
+        t0 = time.perf_counter()
+        while time.perf_counter() - t0 < seconds:
+            n += len(port.read(READ_SIZE))
+        took = time.perf_counter() - t0
+        port.close()
+    finally:
+        unregister_backend(name)
+    row = _row("liberty-usb:// handler, raw bytes", n, took, f"{n / took / 1e6:.1f} MB/s (counted in bytes)")
+    row["bytes_per_s"] = n / took
+    return row
+
+
 def run_bench(
     sizes: Sequence[int],
     *,
@@ -370,6 +437,7 @@ def run_bench(
     repeat: int = 1,
     load_rows: int = 0,
     replay_samples: int = 0,
+    usb_seconds: float = 0.0,
     progress: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
     """Every measurement, as a JSON-ready dict (rates in samples per second)."""
@@ -413,6 +481,12 @@ def run_bench(
     if replay_samples > 0:
         say(f"replay of {replay_samples} samples at --speed max")
         replay = time_replay(replay_samples)
+    usb = None
+    if usb_seconds > 0:
+        say(
+            f"liberty-usb:// through the test backend: 16 stations x 240 Hz, then raw, {usb_seconds:g} s each"
+        )
+        usb = {"real_time": time_usb(usb_seconds), "ceiling": time_usb_ceiling(usb_seconds)}
     e2e = None
     if e2e_samples > 0:
         say(f"end to end on a {e2e_samples}-sample CSV")
@@ -426,6 +500,7 @@ def run_bench(
         "ratio_update_over_octomap": (best["samples_per_s"] / octo["samples_per_s"]) if octo else None,
         "load": load,
         "replay": replay,
+        "usb": usb,
         "end_to_end": e2e,
         "environment": {
             "python": platform.python_version(),
@@ -451,6 +526,8 @@ def format_table(res: dict[str, Any]) -> str:
         rows.append(res["load"])
     if res.get("replay"):
         rows += [res["replay"]["read"], res["replay"]["thread"]]
+    if res.get("usb"):
+        rows += [res["usb"]["real_time"], res["usb"]["ceiling"]]
     lines = [f"{'measurement':36s} {'samples':>11s} {'seconds':>9s} {'samples/s':>12s}  note", "-" * 100]
     for r in rows:
         lines.append(

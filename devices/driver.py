@@ -45,10 +45,11 @@ from devices.samples import DeviceEvent, SampleBatch
 log = logging.getLogger(__name__)
 
 #: URL schemes without a baud rate: the byte-rate check is skipped for them.
-NO_BAUD_SCHEMES = frozenset({"socket", "loop", "virtual"})
+NO_BAUD_SCHEMES = frozenset({"socket", "loop", "virtual", "liberty-usb"})
 CONTINUOUS_RATES = {120: 3, 240: 4}  # R3 / R4
 DEFAULT_UPDATE_HZ = 240.0  # the unit's rate after power-up (frame count step in polled mode)
 STAR_REPLY_WAIT_S = 0.15  # how long to wait for a unit to reject `*` as a station
+DRAIN_MAX_S = 0.05  # longest one read keeps draining bytes that are already waiting
 SETTLE_QUIET_S = 0.1  # after the recovery `P`: silence this long once bytes came ends the settle
 SKIPPED_REPORT_S = 1.0  # skipped bytes are reported at most this often
 DIAGNOSE_S = 2.0  # nearly all bytes skipped for this long while records are expected: say why
@@ -337,7 +338,10 @@ class LibertyDriver:
             # usually exactly the rest of a cycle: reading no further than that keeps a socket's
             # end-of-file from being met (pyserial then drops the bytes of that read)
             data += ser.read(max(1, self._cycle_bytes - 1))
-            while ser.in_waiting > 0 and len(data) < (1 << 20):
+            # a fast link (USB) always has more waiting: bound the drain in bytes and in time so
+            # that read() returns at its timeout and records reach the consumer steadily
+            drain_end = time.monotonic() + DRAIN_MAX_S
+            while ser.in_waiting > 0 and len(data) < (1 << 20) and time.monotonic() < drain_end:
                 more = ser.read(max(ser.in_waiting, 4096))
                 if not more:
                     break
@@ -493,9 +497,7 @@ class LibertyDriver:
             return
         self.frame_tag = reply.tag
         name = FRAME_TAGS.get(reply.tag, "unknown")
-        level = logging.INFO if reply.tag == b"LY" else logging.WARNING
-        log.log(
-            level,
+        log.info(
             "frame tag %r (%s) learned from the %s answer on %s",
             reply.tag.decode("latin-1"),
             name,

@@ -23,6 +23,7 @@ FULL = {
     "target_sizes": "1e6,1e7",
     "study_sessions": 100,
     "live_seconds": 600,
+    "usb_seconds": 3,
 }
 QUICK = {
     "sizes": "1e5,1e6",
@@ -36,6 +37,7 @@ QUICK = {
     "target_sizes": "2e5",
     "study_sessions": 10,
     "live_seconds": 10,
+    "usb_seconds": 1,
 }
 
 
@@ -92,6 +94,12 @@ def add_parser(subparsers: Any) -> None:
     )
     p.add_argument("--no-targets", action="store_true", help="skip the targets (met / not met)")
     p.add_argument("--targets-only", action="store_true", help="only the targets")
+    p.add_argument(
+        "--usb-seconds",
+        metavar="S",
+        help="seconds of liberty-usb:// through the test backend: the driver at 16 stations x 240 Hz, "
+        "then raw bytes through the handler (0: skip)",
+    )
     p.set_defaults(run=run)
 
 
@@ -154,5 +162,6 @@ def _measurements(
         repeat=max(1, pick("repeat")),
         load_rows=pick("load_rows"),
         replay_samples=pick("replay_samples"),
+        usb_seconds=pick("usb_seconds"),
         progress=say,
     )
