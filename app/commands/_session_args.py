@@ -63,7 +63,7 @@ def add_session_args(parser: argparse.ArgumentParser, *, seconds_default: float 
         metavar="N",
         type=parse_seconds,
         default=seconds_default,
-        help="stop after N seconds of device time"
+        help="stop after N seconds of device time (live: also after N + 2 s of wall-clock time)"
         + (f" (default {seconds_default:g})" if seconds_default else ""),
     )
     g.add_argument(
