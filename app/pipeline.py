@@ -92,6 +92,7 @@ class SessionResult:
     shape: ShapeReport | None = None  # mapping.shape.measure of the final map (workspace frame)
     sources: dict[str, int] = field(default_factory=dict)  # occupied cells per fusion source
     interrupts_during_finish: int = 0  # Ctrl-C / SIGTERM counted (not raised) while finishing
+    recorded_rows: int | None = None  # rows the recorder wrote to samples.csv (None: no recorder)
     # how far the mapping loop fell behind the samples: at each update, host seconds since the
     # newest sample drained so far arrived (a loop that keeps up stays well under an interval)
     lag_s_max: float = 0.0
@@ -364,9 +365,7 @@ class Session:
         res = self.result
         res.events[event.kind] = res.events.get(event.kind, 0) + 1
         if event.kind == "identity":
-            res.identity = event.message
-            if self.recorder is not None and hasattr(self.recorder, "identity"):
-                self.recorder.identity = event.message  # written to session.toml at close
+            res.identity = event.message  # the recorder writes it to session.toml itself, at once
         # the progress line says at once what is wrong, until samples flow again
         if event.kind == "stalled":
             self._note = f"STALLED: {event.message}"
@@ -568,6 +567,8 @@ class Session:
         res.export_path = self.export
         if self.recorder is not None:
             res.session_dir = Path(self.recorder.directory)
+            rows = getattr(self.recorder, "rows", None)
+            res.recorded_rows = None if rows is None else int(rows)
 
     def _drain_rest(self) -> None:
         self._drain(block_s=0.0)

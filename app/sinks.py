@@ -235,12 +235,18 @@ def _put_rerun_on_path() -> None:
 
 
 def open_output(
-    args: argparse.Namespace, blueprint: rrb.Blueprint, session_dir: Path | None, *, app_id: str = APP_ID
+    args: argparse.Namespace,
+    blueprint: rrb.Blueprint,
+    session_dir: Path | None,
+    *,
+    app_id: str = APP_ID,
+    default_save: Path | None = None,
 ) -> RerunOutput:
     """Create the recording stream and its sinks from the parsed sink flags.
 
     With no sink flag: the native viewer when a display exists, otherwise a file
-    `<session_dir>/session.rrd` (a message says so). The blueprint goes with every sink.
+    `<session_dir>/session.rrd`, or `default_save` without a session directory (a message says
+    so). The blueprint goes with every sink.
     """
     save: Path | None = getattr(args, "save", None)
     serve = bool(getattr(args, "serve", False))
@@ -248,20 +254,21 @@ def open_output(
     headless = bool(getattr(args, "headless", False))
     messages: list[str] = []
     spawn = False
+    fallback = Path(session_dir) / "session.rrd" if session_dir is not None else default_save
     if not (save or serve or connect or headless):
         if has_display():
             spawn = True
-            if session_dir is not None:
+            if fallback is not None:
                 # the viewer may die or be closed mid-session: keep the data in the session too
-                save = Path(session_dir) / "session.rrd"
+                save = fallback
                 messages.append(f"also saving the recording to {save}")
         else:
-            if session_dir is None:
+            if fallback is None:
                 raise ConfigError(
                     "no display and no session directory: give --save FILE.rrd, "
                     "--serve, --connect or --headless"
                 )
-            save = Path(session_dir) / "session.rrd"
+            save = fallback
             messages.append(
                 f"no display (DISPLAY/WAYLAND_DISPLAY unset): saving the recording to "
                 f"{save}; open it later with `graspmap view {save}`"

@@ -199,6 +199,12 @@ def format_summary(name: str, res: SessionResult, cfg: ExperimentConfig, rrd: Pa
         lines.append("  events: " + ", ".join(f"{k} {v}" for k, v in sorted(res.events.items())))
     if res.session_dir is not None:
         lines.append(f"  session directory: {res.session_dir}")
+        if res.recorded_rows is not None and res.recorded_rows != res.samples_received:
+            # e.g. a full disk: the file and the map then hold different samples; say both
+            lines.append(
+                f"  samples.csv holds {res.recorded_rows} rows, the session received "
+                f"{res.samples_received} samples and mapped {res.samples_used}"
+            )
     if rrd is not None:
         lines.append(f"  rerun recording: {rrd}")
     if res.export_path is not None and res.error is None:
@@ -216,12 +222,14 @@ def run_session(
     record: bool = True,
     seconds: float | None = None,
     max_wall_s: float | None = None,
+    default_save: Path | None = None,
 ) -> int:
     """Open recording + Rerun output, run a `Session`, print the summary; the exit status.
 
     make_source(recorder) returns the source factory (the recorder, possibly None, is where a
     driver sends its raw bytes). With --serve, the process keeps serving after the session until
-    Ctrl-C so the web viewer can still load the data.
+    Ctrl-C so the web viewer can still load the data. default_save: the .rrd written when the
+    session has no directory and no sink flag is given (see `app.sinks.open_output`).
     """
     from devices.io.recorder import SessionRecorder
 
@@ -236,12 +244,7 @@ def run_session(
         if record:
             assert session_dir is not None
             recorder = SessionRecorder(session_dir, config_toml=config_to_toml(cfg), identity=identity)
-        if out_dir is None and not (args.save or args.serve or args.connect or args.headless):
-            from devices.io.session import new_session_dir
-
-            out_dir = new_session_dir(RECORDINGS_ROOT)
-            made_dir = True
-        output = open_output(args, make_blueprint(cfg), out_dir)
+        output = open_output(args, make_blueprint(cfg), out_dir, default_save=default_save)
         for line in output.messages:
             print(f"graspmap {name}: {line}", file=sys.stderr)
         progress = None if args.no_progress else ProgressLine()

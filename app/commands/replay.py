@@ -55,5 +55,22 @@ def run(args: argparse.Namespace) -> int:
         return lambda: ReplaySource(rec_path, speed=args.speed)
 
     return run_session(
-        "replay", args, cfg, make_source, identity=f"replay of {rec_path}", record=args.record is not None
+        "replay",
+        args,
+        cfg,
+        make_source,
+        identity=f"replay of {rec_path}",
+        record=args.record is not None,
+        default_save=None if args.record is not None else replay_rrd_path(rec_path),
     )
+
+
+def replay_rrd_path(recording: Path) -> Path:
+    """Where a replay without --record or a sink flag saves its .rrd: beside the recording,
+    `<name>-replay.rrd` (then -2, -3... so an earlier one is kept), never a new session folder."""
+    base = recording.parent / f"{recording.stem if recording.is_file() else recording.name}-replay"
+    candidate, n = base.with_name(base.name + ".rrd"), 1
+    while candidate.exists():
+        n += 1
+        candidate = base.with_name(f"{base.name}-{n}.rrd")
+    return candidate

@@ -79,6 +79,7 @@ class SessionRecorder:
             raise RecordingError("config_toml already has a [session] table, expected only the config")
         self.config_toml = config_toml
         self.identity = identity
+        self._identity_from_unit = False  # an identity event has replaced the given identity
         self.decoder_info: dict[str, Any] = dict(decoder_info or {})
         self.fsync_interval_s = float(fsync_interval_s)
         self.start_time = _dt.datetime.now().astimezone()
@@ -141,7 +142,7 @@ class SessionRecorder:
     def on_event(self, event: DeviceEvent) -> None:
         """Append a device event to events.jsonl.
 
-        An `identity` event fills in the identity when none was given; a `configured` event whose
+        The first `identity` event (the unit's WhoAmI) replaces the identity; a `configured` event whose
         data holds `items` (and `format`) fills in the decoder settings when none were given; both
         rewrite session.toml at once.
         """
@@ -154,8 +155,11 @@ class SessionRecorder:
             self.events += 1
             self.event_counts[event.kind] = self.event_counts.get(event.kind, 0) + 1
             changed = False
-            if event.kind == "identity" and not self.identity and event.message:
+            # the unit's first answer replaces the command's description of the source, at once:
+            # a session killed later still names the unit it recorded
+            if event.kind == "identity" and event.message and not self._identity_from_unit:
                 self.identity, changed = str(event.message), True
+                self._identity_from_unit = True
             if event.kind == "configured" and "items" in event.data and not self.decoder_info:
                 self.decoder_info = {
                     k: v

@@ -1,0 +1,76 @@
+"""Where a session's files go and what they say as soon as they exist: the replay's .rrd beside the
+recording (no stray folder), the unit's identity in session.toml at once, both counts after a
+failed write."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+from app.commands._session_args import format_summary
+from app.config import ExperimentConfig, config_to_toml
+from app.pipeline import SessionResult
+from devices.io.recorder import SessionRecorder
+from devices.samples import DeviceEvent
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_replay_without_record_saves_beside_the_recording_and_says_where(tmp_path: Path) -> None:
+    shutil.copytree(ROOT / "recordings" / "sample-bottle-90s", tmp_path / "bottle")
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    env["PYTHONPATH"] = str(ROOT)
+    for expected in ("bottle-replay.rrd", "bottle-replay-2.rrd"):  # an earlier replay is kept
+        p = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "app",
+                "replay",
+                "bottle",
+                "--speed",
+                "max",
+                "--seconds",
+                "5",
+                "--no-progress",
+            ],
+            cwd=tmp_path,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        assert p.returncode == 0, p.stderr
+        assert f"saving the recording to {expected}" in p.stderr
+        assert f"rerun recording: {expected}" in p.stdout
+    assert sorted(x.name for x in tmp_path.iterdir()) == [
+        "bottle",
+        "bottle-replay-2.rrd",
+        "bottle-replay.rrd",
+    ]
+
+
+def test_the_units_identity_is_in_session_toml_as_soon_as_it_answers(tmp_path: Path) -> None:
+    rec = SessionRecorder(
+        tmp_path / "s", config_toml=config_to_toml(ExperimentConfig()), identity="Liberty at socket://x"
+    )
+    try:
+        rec.on_event(DeviceEvent("identity", "Polhemus LIBERTY 16-station system, 3 sensors detected"))
+        # read while the session still runs (as after a SIGKILL)
+        s = tomllib.loads((tmp_path / "s" / "session.toml").read_text())["session"]
+        assert s["identity"] == "Polhemus LIBERTY 16-station system, 3 sensors detected"
+        assert "end_time" not in s
+    finally:
+        rec.close()
+
+
+def test_the_summary_says_both_counts_when_the_file_and_the_map_differ(tmp_path: Path) -> None:
+    res = SessionResult(samples_received=1239, samples_used=1239, session_dir=tmp_path, recorded_rows=1252)
+    text = format_summary("live", res, ExperimentConfig(), None)
+    assert "samples.csv holds 1252 rows, the session received 1239 samples and mapped 1239" in text
+    same = SessionResult(samples_received=1239, samples_used=1200, session_dir=tmp_path, recorded_rows=1239)
+    assert "samples.csv holds" not in format_summary("live", same, ExperimentConfig(), None)
