@@ -1,0 +1,41 @@
+"""The docs say each fact once, and say what the program does."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+from devices.io import session as session_files
+
+ROOT = Path(__file__).resolve().parents[1]
+DOCS = [*sorted((ROOT / "docs").glob("*.md")), ROOT / "README.md", ROOT / "recordings" / "README.md"]
+
+
+def test_speed_numbers_are_given_in_one_place() -> None:
+    rate = re.compile(r"\d+(?:\.\d+)? ?(?:M|million) samples/s")
+    places = {p.relative_to(ROOT).as_posix(): len(rate.findall(p.read_text())) for p in DOCS}
+    readme = (ROOT / "README.md").read_text()
+    speed = readme.split("## Speed and cost", 1)[1].split("\n## ", 1)[0]
+    assert {k: v for k, v in places.items() if v} == {"README.md": len(rate.findall(speed))}
+
+
+def test_no_doc_names_a_development_machines_paths() -> None:
+    for p in DOCS:
+        text = p.read_text()
+        for needle in ("/work/", "/root/", "/home/", ".pyenv"):
+            assert needle not in text, f"{p.name} names {needle}"
+
+
+def test_the_recordings_readme_lists_every_file_a_session_writes() -> None:
+    text = (ROOT / "recordings" / "README.md").read_text()
+    names = [getattr(session_files, n) for n in ("SAMPLES_NAME", "RAW_NAME", "SESSION_NAME", "EVENTS_NAME")]
+    for name in names:
+        assert f"`{name}`" in text, name
+
+
+def test_the_docs_describe_the_current_program() -> None:
+    mapping = (ROOT / "docs" / "mapping.md").read_text()
+    assert "--no-shape" in mapping and "evidence_ijk" in mapping
+    live = (ROOT / "docs" / "live-app.md").read_text()
+    assert "beside the file" not in live  # the blueprint goes to a temporary folder
+    assert "127.0.0.1 only" in live and "--bind ADDR" in live
