@@ -232,10 +232,12 @@ def time_load(rows: int, repeat: int = 1) -> dict[str, Any]:
 
 def time_replay(rows: int) -> dict[str, Any]:
     """Replay at `--speed max` of a recorder-format session of `rows` samples: `ReplaySource.read`
-    alone, then through the acquisition thread and its queue as the pipeline runs it; the load
+    alone, then through the acquisition thread, its queue and the engine as a session runs it; the load
     (`open`, which is `load_samples`) is reported apart as `open_s`."""
     import queue as _queue
 
+    from app.config import ExperimentConfig
+    from app.engine import IntervalMapper
     from devices.acquisition import AcquisitionThread
     from devices.replay import ReplaySource
     from devices.samples import SampleBatch
@@ -256,7 +258,8 @@ def time_replay(rows: int) -> dict[str, Any]:
 
         q: _queue.Queue[Any] = _queue.Queue(maxsize=64)
         thread = AcquisitionThread(lambda: _PreloadedReplay(src), q, reconnect=False)
-        through = 0
+        # the session's consumer: every batch through the engine (preprocess, interval updates)
+        mapper = IntervalMapper(ExperimentConfig(origin_cm=ORIGIN_CM))
         t0 = time.perf_counter()
         thread.start()
         while not (thread.done.is_set() and q.empty()):
@@ -265,8 +268,10 @@ def time_replay(rows: int) -> dict[str, Any]:
             except _queue.Empty:
                 continue
             if isinstance(item, SampleBatch):
-                through += len(item)
+                mapper.feed(item)
+        mapper.finish(shape=False)
         thread_s = time.perf_counter() - t0
+        through = mapper.counts.received
         thread.stop()
         thread.check()
     if delivered != rows or through != rows:
@@ -274,7 +279,7 @@ def time_replay(rows: int) -> dict[str, Any]:
     batch_note = f"batches of {src.batch_size}"
     return {
         "read": _row("replay read, --speed max", rows, read_s, batch_note),
-        "thread": _row("replay through acquisition + queue", rows, thread_s, batch_note),
+        "thread": _row("replay through acquisition + engine", rows, thread_s, batch_note),
         "open_s": open_s,
     }
 

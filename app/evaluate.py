@@ -13,12 +13,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from app.config import ExperimentConfig
+from app.engine import batch_from_arrays, map_batches
 from devices.virtual.hand import sample
 from devices.virtual.objects import OBJECTS, get_object
 from mapping.errors import MappingError
 from mapping.grid import GridSpec, ProbabilisticMap
 from mapping.metrics import F_TOLERANCES_CM, Scores, score
-from mapping.sensor_models import MODEL_NAMES, make_model
+from mapping.sensor_models import MODEL_NAMES
 from mapping.shape import ShapeReport, measure
 
 #: Points sampled on each true surface for Chamfer, F-score and coverage (the face on the table,
@@ -112,13 +113,32 @@ def _check_names(objects: Sequence[str], models: Sequence[str]) -> None:
             raise MappingError(f"sensor model {m!r} is not known, expected some of {', '.join(MODEL_NAMES)}")
 
 
+def case_config(case: Case, cfg: ExperimentConfig) -> ExperimentConfig:
+    """`cfg` with the case's sensor model and cell size."""
+    return cfg.replace(sensor_model=case.model, cell_cm=case.cell_cm)
+
+
 def build_map(case: Case, cfg: ExperimentConfig, rate_hz: float = 15.0) -> tuple[ProbabilisticMap, int]:
-    """The final map of one simulated exploration (all samples, reach included) and its sample count."""
-    _, _, xyz = sample(case.obj, case.seconds, rate_hz, case.seed, case.noise_cm)
-    spec = GridSpec(cfg.origin_cm, cfg.side_cm, case.cell_cm)
-    pmap = ProbabilisticMap(spec, make_model(case.model, cfg.sigma_cm, cfg.p_hit), cfg.threshold)
-    pmap.update(xyz)
-    return pmap, int(xyz.shape[0])
+    """The final map of one simulated exploration (all samples, reach included) and its sample
+    count, through the engine every session uses.
+
+    The map's grid is placed at `origin_cm` in the tracker frame (the engine's grid is in the
+    workspace frame, axis-aligned at `origin_cm` here), so scores are taken in the tracker frame.
+    """
+    t_s, station, xyz = sample(case.obj, case.seconds, rate_hz, case.seed, case.noise_cm)
+    case_cfg = case_config(case, cfg)
+    mapper = map_batches(case_cfg, [batch_from_arrays(t_s, station, xyz)], shape=False)
+    m = mapper.map
+    if not mapper.workspace.aligned:
+        raise MappingError("evaluation needs an axis-aligned workspace, expected no table in the config")
+    placed = ProbabilisticMap.from_logodds_q(
+        GridSpec(mapper.workspace.corner_cm, case_cfg.side_cm, case_cfg.cell_cm),
+        m.logodds_q,
+        m.threshold,
+        m.model,
+    )
+    placed.samples_used = m.samples_used
+    return placed, int(xyz.shape[0])
 
 
 def run_case(case: Case, cfg: ExperimentConfig | None = None, rate_hz: float = 15.0) -> CaseResult:

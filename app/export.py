@@ -193,13 +193,18 @@ def summary_lines(
     dropped: Mapping[str, int] | None = None,
     mapped: UpdateStats | None = None,
     workspace: Workspace | None = None,
+    other_stations: int = 0,
+    updates: int | None = None,
+    interval_s: float | None = None,
+    sources: Mapping[str, int] | None = None,
 ) -> list[str]:
-    """A few lines for a person: samples read / used / outside / non-finite, occupied cells, centroid.
+    """The map's summary for a person, the same for `graspmap map` and every session.
 
     samples_read: rows of the recording; skipped_nonfinite: rows the loader dropped for NaN/inf;
-    dropped: samples the preprocessor left out, by reason (other stations are not counted);
-    mapped: the update totals when they are not pmap's own (a fused map); workspace: where the grid
-    stands (None: the grid's origin is its tracker position), also printed.
+    dropped: finger samples the preprocessor left out, by reason; mapped: the update totals when
+    they are not pmap's own (a fused map); workspace: where the grid stands (None: the grid's origin
+    is its tracker position), also printed; other_stations: samples of stations that are no finger;
+    updates / interval_s: the update count and period; sources: occupied cells per fusion source.
     """
     lines: list[str] = []
     if mapped is None:
@@ -209,16 +214,25 @@ def summary_lines(
         if skipped_nonfinite:
             read += f" ({skipped_nonfinite} rows with NaN/inf coordinates skipped)"
         lines.append(read)
+    if other_stations:
+        lines.append(f"samples of other stations (not fingers): {other_stations}")
     kept = ", ".join(f"{k} {v}" for k, v in sorted((dropped or {}).items()) if v)
     lines.append(
         f"samples mapped: used {mapped.used}, outside the workspace {mapped.outside}, "
         f"non-finite {mapped.nonfinite}" + (f"; left out: {kept}" if kept else "")
     )
+    if updates is not None:
+        every = f" (every {interval_s:g} s of device time)" if interval_s is not None else ""
+        lines.append(f"updates: {updates}{every}")
     model = getattr(pmap.model, "name", "fused")
     lines.append(
         f"occupied cells: {pmap.occupied_count} with P >= {pmap.threshold:g} "
         f"({pmap.touched_count} cells touched; model {model}, cell {pmap.spec.cell_cm:g} cm)"
     )
+    if sources:
+        lines.append(
+            "sources (occupied cells of each local map): " + ", ".join(f"{k} {v}" for k, v in sources.items())
+        )
     if workspace is not None:
         lines.append(f"workspace: {workspace.describe()}")
     c = pmap.centroid_ws_cm()

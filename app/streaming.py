@@ -6,6 +6,7 @@ All Rerun calls of the project live here; the pipeline hands plain numpy arrays 
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -20,7 +21,20 @@ from devices.samples import DeviceEvent, SampleBatch
 from mapping.transforms import quat_wxyz_from_rotation, quat_xyzw_from_wxyz
 
 if TYPE_CHECKING:
+    from app.engine import IntervalMapper, IntervalUpdate
+    from app.preprocess import Prepared
+    from mapping.grid import ProbabilisticMap
     from mapping.shape import ShapeReport
+
+#: Angular resolution of the streamed shell mesh (the export keeps mapping.spherical's defaults).
+SHELL_N_THETA = 24
+SHELL_N_PHI = 48
+#: Intermediate shape measurements take at most this fraction of the mapping loop's wall time
+#: (`mapping.shape.measure` costs 0.3 s on a paper-model map, ~1 s on a dense decay map).
+SHAPE_MAX_LOAD = 0.05
+#: Most object poses streamed per device second (`world/object_pose` is for the eye; at 240 Hz every
+#: pose would cost about as much file as the finger samples).
+POSE_STREAM_HZ = 30.0
 
 #: Timelines: the device clock (duration since session start) and the map update number.
 SENSOR_TIME = "sensor_time"
@@ -149,6 +163,16 @@ class RerunStreamer:
     Finger samples are buffered and sent with `send_columns` in chunks of at least `flush_s` wall
     seconds (or `flush_rows` rows per finger), so the file is not made of tiny chunks.
     Time is per thread in Rerun: call every method from one thread (the mapping loop).
+
+    The engine's output goes through `log_prepared` (every batch) and `log_interval` (every update);
+    they decide what is worth streaming (the throttles live here, not in the mapping loop):
+    shell: stream the spherical shell mesh (`object/shell`) when `shell_period_s` of device time has
+        passed since the last one, and at the final update (~40 ms and ~40 kB per mesh);
+    shape_period_s: measure the shape (`mapping.shape.measure`, 0.3-1 s) and stream `object/fit`
+        every this many device seconds, at most once per this many wall seconds and within
+        SHAPE_MAX_LOAD of the wall time (a fast replay does not spend its time fitting); None: at
+        the end only. Object poses at most POSE_STREAM_HZ per device second; fusion sources only
+        at updates that changed them (all of them at the end).
     """
 
     def __init__(
@@ -158,6 +182,9 @@ class RerunStreamer:
         *,
         flush_s: float = 1.0,
         flush_rows: int = 1024,
+        shell: bool = True,
+        shell_period_s: float = 5.0,
+        shape_period_s: float | None = 10.0,
     ) -> None:
         self.cfg = cfg
         self.rec = rec
@@ -182,6 +209,17 @@ class RerunStreamer:
         self.samples_sent = 0
         self.updates_sent = 0
         self._closed = False
+        self.shell = shell
+        self.shell_period_s = float(shell_period_s)
+        self.shape_period_s = None if shape_period_s is None else float(shape_period_s)
+        self._last_shell_t = -math.inf
+        self._last_shape_t = 0.0  # device time of the last shape measurement
+        self._last_shape_wall = -math.inf
+        self._last_shape_occupied = -1
+        self._shape_cost_s = 0.0  # wall seconds the last measurement took
+        # object poses waiting for the next update (t_s (R,), translation (R, 3), quat_wxyz (R, 4))
+        self._poses: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self._pose_next_t = -math.inf
 
     @property
     def enabled(self) -> bool:
@@ -247,6 +285,104 @@ class RerunStreamer:
     def _to_tracker(self, points_ws_cm: np.ndarray) -> np.ndarray:
         """(N, 3) workspace cm -> tracker cm (the `world` subtree's frame)."""
         return self.workspace.to_tracker(points_ws_cm)
+
+    # ------------------------------------------------------------------ the engine's output
+    def log_prepared(self, prep: Prepared) -> None:
+        """One preprocessed batch: its finger samples, and its object poses kept for the next update."""
+        if self.rec is None:
+            return
+        self.log_samples(prep.fingers, prep.contact_xyz_cm)
+        if prep.object_pose is not None:
+            self._keep_poses(prep)
+
+    def log_interval(self, update: IntervalUpdate, mapper: IntervalMapper) -> None:
+        """One map update of `mapper`: poses, map, shell when due, changed sources, shape when due."""
+        if self.rec is None:
+            return
+        pmap = mapper.map
+        t_s = float(update.t_s)
+        centroid = update.centroid_ws_cm
+        verts = tris = None
+        due = update.final or t_s - self._last_shell_t >= self.shell_period_s - 1e-9
+        if self.shell and due and np.all(np.isfinite(centroid)):
+            verts, tris = self._shell(pmap, centroid)
+            self._last_shell_t = t_s
+        self._stream_poses()
+        self.log_update(
+            MapSnapshot(
+                update=update.index,
+                t_s=t_s,
+                occupied_ws_cm=pmap.occupied_centres_ws_cm(),
+                occupied_probability=pmap.occupied_probability(),
+                centroid_ws_cm=centroid,
+                samples_total=int(mapper.mapped.used),
+                samples_received=mapper.counts.fingers,
+                shell_vertices_cm=verts,
+                shell_triangles=tris,
+            )
+        )
+        backend = mapper.backend
+        changed = backend.take_changed()
+        for name in backend.names:
+            if update.final or name in changed:
+                self.log_source_map(name, t_s, update.index, *backend.source_cells(name))
+        if update.final:
+            if mapper.shape is not None:
+                self.log_shape(mapper.shape, centroid, t_s, update.index, final=True)
+        elif self._shape_due(t_s, pmap.occupied_count):
+            self._last_shape_occupied = pmap.occupied_count
+            t0 = time.monotonic()
+            report = mapper.measure()
+            self._shape_cost_s = time.monotonic() - t0
+            self.log_shape(report, centroid, t_s, update.index)
+            self._last_shape_t = t_s
+
+    def _keep_poses(self, prep: Prepared) -> None:
+        """Object poses for `world/object_pose`, at most POSE_STREAM_HZ per device second."""
+        pose = prep.object_pose
+        assert pose is not None
+        t = np.asarray(prep.object_pose_t_s, dtype=np.float64).reshape(-1)
+        keep = np.zeros(t.shape[0], dtype=bool)
+        for i, ti in enumerate(t):  # a few hundred per second at most
+            if ti >= self._pose_next_t:
+                keep[i] = True
+                self._pose_next_t = ti + 1.0 / POSE_STREAM_HZ
+        if keep.any():
+            trans = np.asarray(pose.translation_cm, dtype=np.float64).reshape(-1, 3)
+            quat = np.asarray(pose.quat_wxyz(), dtype=np.float64).reshape(-1, 4)
+            self._poses.append((t[keep], trans[keep], quat[keep]))
+
+    def _stream_poses(self) -> None:
+        if not self._poses:
+            return
+        t = np.concatenate([p[0] for p in self._poses])
+        self.log_object_pose(
+            t, np.concatenate([p[1] for p in self._poses]), np.concatenate([p[2] for p in self._poses])
+        )
+        self._poses = []
+
+    def _shape_due(self, t_s: float, occupied: int) -> bool:
+        """An intermediate shape measurement: the period passed (device and wall), and the
+        occupied set has changed size since the last one."""
+        if self.shape_period_s is None:
+            return False
+        now = time.monotonic()
+        wall_gap = max(self.shape_period_s, self._shape_cost_s / SHAPE_MAX_LOAD)
+        if t_s - self._last_shape_t < self.shape_period_s - 1e-9 or now - self._last_shape_wall < wall_gap:
+            return False
+        if occupied == self._last_shape_occupied:
+            return False
+        self._last_shape_wall = now
+        return True
+
+    def _shell(self, pmap: ProbabilisticMap, centroid_ws_cm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The spherical shell mesh (object frame cm) of the current map."""
+        from mapping import spherical
+
+        radius, theta, phi = spherical.shell_radius_of_map(
+            pmap, centroid_ws_cm, threshold=self.cfg.threshold, n_theta=SHELL_N_THETA, n_phi=SHELL_N_PHI
+        )
+        return spherical.shell_mesh(radius, theta, phi)
 
     # ------------------------------------------------------------------ samples
     def log_samples(self, fingers: SampleBatch, contact_xyz_cm: np.ndarray | None = None) -> None:

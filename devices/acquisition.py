@@ -19,6 +19,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from devices.errors import DeviceError, LinkError
+from devices.listener import Listener
 from devices.samples import DeviceEvent, SampleBatch
 
 log = logging.getLogger(__name__)
@@ -42,20 +43,16 @@ class Source(Protocol):
     def close(self) -> None: ...
 
 
-class Listener(Protocol):
-    """Sees every batch, before the queue: `on_batch` is required, `on_event` and `tick` optional."""
-
-    def on_batch(self, batch: SampleBatch) -> None: ...
-
-
 class AcquisitionThread:
     """Runs `source_factory()` in a named daemon thread and puts its output on `out_queue`.
 
     Items put: `SampleBatch` and `DeviceEvent` (the source's events, plus the thread's own
     `link_lost`, `reconnected`, `queue_full`, `end` when a finite source is exhausted, and `error`
     when the worker failed; `.check()` then re-raises the worker's exception in the consumer).
-    Listeners get every batch (`on_batch`) and event (`on_event`, if they have it) before the queue,
-    so a stalled consumer cannot lose data for them; `tick()` is called on every loop turn.
+    Listeners (`devices.listener.Listener`) get every batch (`on_batch`) and event (`on_event`)
+    before the queue, so a stalled consumer cannot lose data for them; `tick()` is called on every
+    loop turn. until_s: the session ends at this device time: only the samples before it are
+    delivered, then the thread ends as for an exhausted source (`reached_until` is set).
     Counters: `batches`, `samples`, `reconnects`, `queue_full` (episodes), `held_max` (most samples
     held back at once).
 
@@ -71,7 +68,8 @@ class AcquisitionThread:
         source_factory: Callable[[], Source],
         out_queue: queue.Queue[Any],
         *,
-        listeners: Iterable[Any] = (),
+        listeners: Iterable[Listener] = (),
+        until_s: float | None = None,
         reconnect: bool = True,
         backoff_s: Sequence[float] = (0.1, 0.2, 0.5, 1.0, 2.0),
         max_queue_wait_s: float = 0.01,
@@ -83,6 +81,8 @@ class AcquisitionThread:
         self.source_factory = source_factory
         self.out_queue = out_queue
         self.listeners = list(listeners)
+        self.until_s = None if until_s is None else float(until_s)
+        self.reached_until = False
         self.reconnect = reconnect
         self.backoff_s = tuple(float(b) for b in backoff_s)
         self.max_queue_wait_s = float(max_queue_wait_s)
@@ -183,8 +183,20 @@ class AcquisitionThread:
                     self._emit(ev)
                 if batch is not None and len(batch):
                     self._deliver(batch)
-                self._tick()
+                for listener in self.listeners:
+                    listener.tick()
                 self._flush(wait_s=0.0)
+                if self.reached_until:
+                    self.exhausted = True
+                    self._emit(
+                        DeviceEvent(
+                            "end",
+                            f"reached {self.until_s:g} s of device time",
+                            self.until_s,
+                            data={"samples": self.samples},
+                        )
+                    )
+                    break
                 if getattr(source, "exhausted", False):
                     self.exhausted = True
                     self._emit(DeviceEvent("end", "source exhausted", data={"samples": self.samples}))
@@ -348,6 +360,12 @@ class AcquisitionThread:
         self._t_last = max(self._t_last if self._t_last is not None else -np.inf, float(np.max(batch.t_s)))
         self._host_last = now
         self._last_sample_t = now
+        if self.until_s is not None and self._t_last >= self.until_s:
+            # the session is exactly that long: what is recorded is what is mapped
+            self.reached_until = True
+            batch = batch.select(batch.t_s < self.until_s)
+            if not len(batch):
+                return
         for listener in self.listeners:
             listener.on_batch(batch)
         self.batches += 1
@@ -356,21 +374,13 @@ class AcquisitionThread:
 
     def _emit(self, event: DeviceEvent) -> None:
         for listener in self.listeners:
-            on_event = getattr(listener, "on_event", None)
-            if on_event is not None:
-                try:
-                    on_event(event)
-                except Exception:
-                    if event.kind != ERROR_KIND:
-                        raise
-                    log.warning("a listener failed on the error event", exc_info=True)
+            try:
+                listener.on_event(event)
+            except Exception:
+                if event.kind != ERROR_KIND:
+                    raise
+                log.warning("a listener failed on the error event", exc_info=True)
         self._pending.append(event)
-
-    def _tick(self) -> None:
-        for listener in self.listeners:
-            tick = getattr(listener, "tick", None)
-            if tick is not None:
-                tick()
 
     def _flush(self, wait_s: float | None) -> None:
         """Put pending items on the queue in order, merging runs of batches into one.
@@ -419,9 +429,7 @@ class AcquisitionThread:
         )
         log.warning("%s", ev.message)
         for listener in self.listeners:
-            on_event = getattr(listener, "on_event", None)
-            if on_event is not None:
-                on_event(ev)
+            listener.on_event(ev)
         self._pending.append(ev)
 
 

@@ -21,6 +21,7 @@ from devices.acquisition import ERROR_KIND, AcquisitionThread
 from devices.errors import LinkError, ProtocolError
 from devices.io.csv import load_samples
 from devices.io.recorder import SessionRecorder
+from devices.listener import Listener
 from devices.replay import ReplaySource
 from devices.samples import DeviceEvent, SampleBatch
 
@@ -100,7 +101,9 @@ def kinds(items: list[Any]) -> list[str]:
     return [i.kind for i in items if isinstance(i, DeviceEvent)]
 
 
-class Collector:
+class Collector(Listener):
+    """A listener that keeps everything it is given."""
+
     def __init__(self) -> None:
         self.batches: list[SampleBatch] = []
         self.events: list[DeviceEvent] = []

@@ -207,7 +207,7 @@ def test_live_against_simulate_with_faults(live_session: tuple[Path, Path, str])
     assert {"connected", "identity"} <= kinds
     # every injected fault was seen and reported (2 % rates over ~2900 records)
     assert {"frame_gap", "error_flag", "skipped_bytes"} <= kinds, kinds
-    assert re.search(r"dropped \{'flagged': [1-9]", stdout), stdout  # flagged records not mapped
+    assert re.search(r"left out: flagged [1-9]", stdout), stdout  # flagged records not mapped
     assert (session / "samples.csv").stat().st_size > 0
     assert (session / "session.toml").exists()
 
@@ -394,7 +394,7 @@ def moving_pair(tmp_path_factory: pytest.TempPathFactory) -> Path:
             cwd=tmp,
         )
         assert p.returncode == 0, p.stdout + p.stderr
-        assert re.search(r"dropped \{'no_contact': [1-9]", p.stdout), p.stdout  # the reach
+        assert re.search(r"left out: .*no_contact [1-9]", p.stdout), p.stdout  # the reach
     return tmp
 
 

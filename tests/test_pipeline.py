@@ -15,6 +15,7 @@ import pytest
 from rerun.chunk import RrdReader
 
 from app.config import ExperimentConfig, config_to_toml
+from app.engine import IntervalMapper
 from app.pipeline import Progress, Session
 from app.sinks import add_sink_args, open_output
 from app.streaming import RerunStreamer, make_blueprint
@@ -51,9 +52,9 @@ def _output(rrd: Path):
     return open_output(p.parse_args(["--save", str(rrd)]), make_blueprint(ExperimentConfig()), None)
 
 
-def _run(cfg: ExperimentConfig, factory, rrd: Path, **kw) -> Session:
+def _run(cfg: ExperimentConfig, factory, rrd: Path, interval_s: float | None = None, **kw) -> Session:
     out = _output(rrd)
-    session = Session(cfg, factory, RerunStreamer(cfg, out.rec), **kw)
+    session = Session(factory, IntervalMapper(cfg, interval_s=interval_s), RerunStreamer(cfg, out.rec), **kw)
     session.run()
     out.shutdown()
     return session
@@ -80,16 +81,16 @@ def test_final_map_is_independent_of_the_interval(csv_path: Path, tmp_path: Path
         )
         res = s.result
         assert res.error is None and res.ended_by == "end of source"
-        assert res.samples_received == total
+        assert s.mapper.counts.received == total
         # one update per interval boundary the device clock passed, plus the final one
-        assert res.updates == math.floor(res.sensor_s / interval + 1e-9) + 1
-        assert _updates_in(tmp_path / f"{interval}.rrd") == res.updates
+        assert s.mapper.updates == math.floor(res.sensor_s / interval + 1e-9) + 1
+        assert _updates_in(tmp_path / f"{interval}.rrd") == s.mapper.updates
         runs[interval] = s
     a, b = runs[0.2].map, runs[5.0].map
     assert a.occupied_count > 0
     assert np.array_equal(a.logodds_q, b.logodds_q)
     assert np.array_equal(a.probability(), b.probability())
-    assert len(runs[0.2].centroid_history) == runs[0.2].result.updates
+    assert len(runs[0.2].mapper.history) == runs[0.2].mapper.updates
 
 
 def test_seconds_stops_on_the_device_clock(csv_path: Path, tmp_path: Path) -> None:
@@ -101,14 +102,13 @@ def test_seconds_stops_on_the_device_clock(csv_path: Path, tmp_path: Path) -> No
         tmp_path / "sec.rrd",
         seconds=4.0,
         progress=seen.append,
-        progress_period_s=0.02,
     )
     res = s.result
     assert res.ended_by == "seconds"
     assert 4.0 - 1 / 30 - 1e-9 <= res.sensor_s < 4.0  # exactly the samples before 4 s
-    assert res.samples_received == 3 * 120
-    assert res.updates == 3 + 1
-    assert seen and seen[-1].samples <= res.finger_samples
+    assert s.mapper.counts.received == 3 * 120
+    assert s.mapper.updates == 3 + 1
+    assert seen and seen[-1].samples <= s.mapper.counts.fingers
 
 
 class _CrashingSource:
@@ -143,15 +143,15 @@ def test_a_crash_in_the_source_ends_the_session_with_saving(csv_path: Path, tmp_
     rec_dir = tmp_path / "session"
     recorder = SessionRecorder(rec_dir, config_toml=config_to_toml(cfg), identity="test")
     rrd = tmp_path / "crash.rrd"
-    s = _run(cfg, lambda: _CrashingSource(csv_path, good=20), rrd, recorder=recorder, interval_s=0.5)
+    s = _run(cfg, lambda: _CrashingSource(csv_path, good=20), rrd, listeners=[recorder], interval_s=0.5)
     res = s.result
     assert isinstance(res.error, RuntimeError) and "simulated crash" in str(res.error)
     assert res.ended_by == "error"
-    assert res.samples_received == 20 * 30
+    assert s.mapper.counts.received == 20 * 30
     assert recorder.closed and len(load_samples(rec_dir).batch) == 20 * 30
     # the .rrd is complete (footer written) and holds the final update and the error in the log
     RrdReader(rrd).store()
-    assert _updates_in(rrd) == res.updates >= 1
+    assert _updates_in(rrd) == s.mapper.updates >= 1
     texts = [
         t
         for ch in RrdReader(rrd).stream()
@@ -168,10 +168,10 @@ def test_ctrl_c_ends_cleanly(csv_path: Path, tmp_path: Path) -> None:
         raise KeyboardInterrupt
 
     rrd = tmp_path / "int.rrd"
-    s = _run(cfg, lambda: ReplaySource(csv_path, speed=5.0), rrd, progress=interrupt, progress_period_s=0.0)
+    s = _run(cfg, lambda: ReplaySource(csv_path, speed=5.0), rrd, progress=interrupt)
     assert s.result.interrupted and s.result.ended_by == "ctrl-c"
     assert s.result.error is None
-    assert _updates_in(rrd) == s.result.updates >= 1
+    assert _updates_in(rrd) == s.mapper.updates >= 1
 
 
 class _Tty(io.StringIO):
@@ -209,6 +209,6 @@ def test_a_device_clock_jump_skips_the_empty_intervals(tmp_path: Path) -> None:
     s = _run(
         ExperimentConfig(), lambda: ReplaySource(csv, speed=math.inf), tmp_path / "j.rrd", interval_s=1.0
     )
-    assert s.result.updates == 3 + 2 + 1
-    assert [t for _, t, _ in s.centroid_history][:5] == [1.0, 2.0, 3.0, 5001.0, 5002.0]
+    assert s.mapper.updates == 3 + 2 + 1
+    assert [t for _, t, _ in s.mapper.history][:5] == [1.0, 2.0, 3.0, 5001.0, 5002.0]
     assert s.map.samples_used == 60

@@ -17,9 +17,11 @@ import pytest
 from rerun.chunk import RrdReader
 
 from app.config import ExperimentConfig, config_to_toml
-from app.pipeline import POSE_STREAM_HZ, Session
+from app.engine import IntervalMapper
+from app.maps import make_backend
+from app.pipeline import Session
 from app.sinks import add_sink_args, open_output
-from app.streaming import RerunStreamer, make_blueprint
+from app.streaming import POSE_STREAM_HZ, RerunStreamer, make_blueprint
 from devices.io.recorder import SessionRecorder
 from devices.replay import ReplaySource
 from devices.samples import SampleBatch
@@ -45,13 +47,26 @@ def _record(directory: Path, batch: SampleBatch, cfg: ExperimentConfig, chunk: i
     return directory
 
 
-def _session(cfg: ExperimentConfig, recording: Path, rrd: Path | None, **kw) -> Session:
+def _session(
+    cfg: ExperimentConfig,
+    recording: Path,
+    rrd: Path | None,
+    *,
+    per_finger_maps: bool = False,
+    shape_period_s: float | None = 10.0,
+    **kw,
+) -> Session:
     p = argparse.ArgumentParser()
     add_sink_args(p)
     out = open_output(
         p.parse_args(["--save", str(rrd)] if rrd else ["--headless"]), make_blueprint(cfg), None
     )
-    s = Session(cfg, lambda: ReplaySource(recording, speed=np.inf), RerunStreamer(cfg, out.rec), **kw)
+    s = Session(
+        lambda: ReplaySource(recording, speed=np.inf),
+        IntervalMapper(cfg, make_backend(cfg, per_finger=per_finger_maps)),
+        RerunStreamer(cfg, out.rec, shape_period_s=shape_period_s),
+        **kw,
+    )
     s.run()
     out.shutdown()
     assert s.result.error is None, s.result.error
@@ -98,14 +113,14 @@ def moving(tmp_path_factory: pytest.TempPathFactory):
 def test_session_maps_like_the_preprocessor_including_the_flushed_samples(moving) -> None:
     batch, _, s, _ = moving
     xyz, _, dropped, _ = preprocess_all(batch, REF_CFG)  # one batch, then flush()
-    ref = ProbabilisticMap(s.spec, make_model("paper", REF_CFG.sigma_cm, REF_CFG.p_hit))
-    ref.update(s.workspace.to_workspace(xyz))  # samples enter the map in the workspace frame
+    ref = ProbabilisticMap(s.map.spec, make_model("paper", REF_CFG.sigma_cm, REF_CFG.p_hit))
+    ref.update(s.mapper.workspace.to_workspace(xyz))  # samples enter the map in the workspace frame
     # the last cycle's fingers wait for a reference sample that never comes: flush() maps them
-    res = s.result
-    assert res.samples_used + res.samples_outside == xyz.shape[0] == 3 * ((len(batch) + 1) // 4)
-    assert res.samples_used == ref.samples_used
+    res = s.mapper.mapped
+    assert res.used + res.outside == xyz.shape[0] == 3 * ((len(batch) + 1) // 4)
+    assert res.used == ref.samples_used
     assert np.array_equal(s.map.logodds_q, ref.logodds_q)
-    assert s.result.dropped == dropped
+    assert s.mapper.counts.dropped == dropped
 
 
 def test_object_pose_is_streamed_in_rerun_order_and_moves(moving) -> None:
@@ -202,8 +217,8 @@ def test_per_finger_maps_fuse_to_the_plain_map_bit_for_bit(bottle, tmp_path: Pat
     plain = _session(cfg, rec, None)
     per = _session(cfg, rec, tmp_path / "p.rrd", per_finger_maps=True)
     assert np.array_equal(plain.map.logodds_q, per.map.logodds_q)
-    assert per.result.samples_used == plain.result.samples_used
-    assert set(per.result.sources) == {"thumb", "index", "middle"}
+    assert per.mapper.mapped.used == plain.mapper.mapped.used
+    assert set(per.mapper.backend.occupied_per_source()) == {"thumb", "index", "middle"}
     chunks = _chunks(tmp_path / "p.rrd")
     assert {"/world/map/sources/thumb", "/world/map/sources/middle"} <= set(chunks)
     assert "/world/map/sources/vision" not in chunks
@@ -216,7 +231,7 @@ def test_shape_is_measured_once_and_goes_to_summary_export_and_rerun(bottle, tmp
     rec, _ = bottle
     cfg = ExperimentConfig()
     s = _session(cfg, rec, tmp_path / "s.rrd", export=tmp_path / "s.npz", shape_period_s=0.05)
-    report = s.result.shape
+    report = s.mapper.shape
     assert report is not None and report.superquadric is not None
     again = measure(s.map)
     np.testing.assert_allclose(report.extent_cm, again.extent_cm)
@@ -224,12 +239,12 @@ def test_shape_is_measured_once_and_goes_to_summary_export_and_rerun(bottle, tmp
     np.testing.assert_array_equal(npz["extent_cm"], report.extent_cm)
     np.testing.assert_array_equal(npz["principal_axes"], report.principal_axes)
     assert npz["principal_axes"].shape == (3, 3) and int(npz["removed_cells"]) == report.removed_cells
-    summary = format_summary("replay", s.result, cfg, None)
+    summary = format_summary("replay", s, None)
     assert report.summary_lines()[0] in summary
     # object/fit: the superquadric in the object frame (relative to the map's centroid)
     chunks = _chunks(tmp_path / "s.rrd")
     upd, verts = _rows(chunks["/object/fit"], "Mesh3D:vertex_positions", "update")
-    assert upd[-1] == s.result.updates
+    assert upd[-1] == s.mapper.updates
     # an intermediate measurement while mapping (the first one is due at once; later ones are
     # rate-limited by wall time and load), and the final one
     every = [
@@ -238,7 +253,7 @@ def test_shape_is_measured_once_and_goes_to_summary_export_and_rerun(bottle, tmp
         if not ch.is_static
         for u in ch.to_record_batch().column("update").to_pylist()
     ]
-    assert len(every) >= 2 and every[-1] == s.result.updates and len(set(every)) == len(every)
+    assert len(every) >= 2 and every[-1] == s.mapper.updates and len(set(every)) == len(every)
     got = np.asarray(verts[-1], dtype=np.float64)
     want, _ = superquadric_mesh(report.superquadric, 20)
     np.testing.assert_allclose(got, want - s.map.centroid_ws_cm(), atol=1e-3)

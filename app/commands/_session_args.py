@@ -16,8 +16,6 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TextIO
 
-import numpy as np
-
 from app.config import (
     ConfigError,
     ExperimentConfig,
@@ -28,7 +26,7 @@ from app.config import (
 )
 from app.errors import KNOWN_ERRORS
 from app.interrupts import InterruptShield
-from app.pipeline import Progress, Session, SessionResult
+from app.pipeline import Progress, Session
 from app.sinks import add_sink_args, open_output
 from app.streaming import RerunStreamer, make_blueprint
 
@@ -166,44 +164,36 @@ class ProgressLine:
             self.stream.flush()
 
 
-def format_summary(name: str, res: SessionResult, cfg: ExperimentConfig, rrd: Path | None) -> str:
-    """The end-of-session summary printed by a command."""
-    c = res.centroid_ws_cm
-    centroid = (
-        "none" if not np.all(np.isfinite(c)) else f"({c[0]:.2f}, {c[1]:.2f}, {c[2]:.2f}) cm workspace frame"
-    )
+def format_summary(
+    name: str,
+    session: Session,
+    rrd: Path | None,
+    session_dir: Path | None = None,
+    recorded_rows: int | None = None,
+) -> str:
+    """The end-of-session summary printed by a command: how it ended, then the map's summary
+    (`IntervalMapper.summary_lines`, the same lines as `graspmap map`), then the session's files."""
+    res = session.result
+    counts = session.mapper.counts
     lines = [
         f"graspmap {name}: session ended ({res.ended_by or 'end'}) after {res.sensor_s:.1f} s device "
         f"time, {res.wall_s:.1f} s wall",
-        f"  samples: {res.samples_received} received, {res.finger_samples} from fingers, "
-        f"{res.samples_used} mapped, {res.samples_outside} outside the workspace"
-        + (f", dropped {res.dropped}" if res.dropped else ""),
-        f"  updates: {res.updates} (every {cfg.interval_s:g} s); mapping loop at most "
-        f"{1000 * res.lag_s_max:.0f} ms behind the newest sample, longest update "
-        f"{1000 * res.update_s_max:.0f} ms",
-        f"  occupied cells: {res.occupied_count} (P >= {cfg.threshold:g}, model {cfg.sensor_model}"
-        + (", fused" if res.sources else "")
-        + ")",
-        f"  centroid: {centroid}",
+        f"  samples received: {counts.received} ({counts.fingers} from fingers)",
+        f"  mapping loop: at most {1000 * res.lag_s_max:.0f} ms behind the newest sample, longest "
+        f"update {1000 * res.update_s_max:.0f} ms",
     ]
-    if res.sources:
-        lines.append(
-            "  sources (occupied cells of each local map): "
-            + ", ".join(f"{k} {v}" for k, v in res.sources.items())
-        )
-    if res.shape is not None:
-        lines += [f"  {line}" for line in res.shape.summary_lines()]
+    lines += [f"  {line}" for line in session.mapper.summary_lines()]
     if res.identity:
         lines.append(f"  device: {res.identity}")
     if res.events:
         lines.append("  events: " + ", ".join(f"{k} {v}" for k, v in sorted(res.events.items())))
-    if res.session_dir is not None:
-        lines.append(f"  session directory: {res.session_dir}")
-        if res.recorded_rows is not None and res.recorded_rows != res.samples_received:
+    if session_dir is not None:
+        lines.append(f"  session directory: {session_dir}")
+        if recorded_rows is not None and recorded_rows != counts.received:
             # e.g. a full disk: the file and the map then hold different samples; say both
             lines.append(
-                f"  samples.csv holds {res.recorded_rows} rows, the session received "
-                f"{res.samples_received} samples and mapped {res.samples_used}"
+                f"  samples.csv holds {recorded_rows} rows, the session received "
+                f"{counts.received} samples and mapped {session.mapper.mapped.used}"
             )
     if rrd is not None:
         lines.append(f"  rerun recording: {rrd}")
@@ -231,6 +221,8 @@ def run_session(
     Ctrl-C so the web viewer can still load the data. default_save: the .rrd written when the
     session has no directory and no sink flag is given (see `app.sinks.open_output`).
     """
+    from app.engine import IntervalMapper
+    from app.maps import make_backend
     from devices.io.recorder import SessionRecorder
 
     check_session_args(args)
@@ -249,18 +241,17 @@ def run_session(
             print(f"graspmap {name}: {line}", file=sys.stderr)
         progress = None if args.no_progress else ProgressLine()
         stop = threading.Event()
+        backend = make_backend(cfg, cloud=args.fuse_cloud, per_finger=args.per_finger_maps)
         session = Session(
-            cfg,
             make_source(recorder),
+            IntervalMapper(cfg, backend),
             RerunStreamer(cfg, output.rec),
-            recorder=recorder,
+            listeners=() if recorder is None else (recorder,),
             seconds=seconds if seconds is not None else args.seconds,
             max_wall_s=max_wall_s,
             export=args.export,
             progress=progress,
             stop_event=stop,
-            fuse_cloud=getattr(args, "fuse_cloud", None),
-            per_finger_maps=bool(getattr(args, "per_finger_maps", False)),
         )
     except BaseException:
         # nothing ran yet: leave no open recording, stream or empty session directory behind
@@ -282,7 +273,8 @@ def run_session(
                     progress.end()
                 output.close()
         with shield:
-            print(format_summary(name, res, cfg, output.save_path))
+            rows = recorder.rows if recorder is not None else None
+            print(format_summary(name, session, output.save_path, session_dir if record else None, rows))
             if res.error is not None:
                 known = isinstance(res.error, KNOWN_ERRORS)
                 kind = "" if known else f"{type(res.error).__name__}: "

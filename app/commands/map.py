@@ -9,18 +9,19 @@ import argparse
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
-
-import numpy as np
+from typing import TYPE_CHECKING, Any
 
 from app.config import ConfigError, ExperimentConfig, add_tip_offset_arg, load_config, with_tip_offsets
 from app.progress import StderrProgress
 from mapping.errors import MappingError
-from mapping.grid import ProbabilisticMap, UpdateStats
-from mapping.sensor_models import MODEL_NAMES, make_model
+from mapping.sensor_models import MODEL_NAMES
 
-#: Samples per map update when no centroid history is kept.
-BLOCK_SAMPLES = 1 << 20
+if TYPE_CHECKING:
+    from app.engine import IntervalMapper
+    from mapping.grid import ProbabilisticMap, UpdateStats
+
+#: Rows fed to the engine at a time (progress is reported between them).
+FEED_ROWS = 1 << 16
 
 
 def add_parser(subparsers: Any) -> None:
@@ -87,84 +88,28 @@ def add_parser(subparsers: Any) -> None:
     p.set_defaults(run=run)
 
 
-def interval_bounds(t_s: np.ndarray, interval_s: float) -> np.ndarray:
-    """Start indices of the runs of samples in the same interval of `interval_s` from the first sample."""
-    if t_s.size == 0:
-        return np.zeros(1, dtype=np.int64)
-    k = np.floor((t_s - t_s[0]) / interval_s)
-    return np.concatenate([[0], np.flatnonzero(np.diff(k)) + 1]).astype(np.int64)
-
-
-def build_map(
-    cfg: ExperimentConfig,
-    xyz_cm: np.ndarray,
-    station: np.ndarray,
-    t_s: np.ndarray,
-    *,
-    cloud: Path | None = None,
-    progress: StderrProgress | None = None,
-    history: bool = True,
-) -> tuple[ProbabilisticMap, UpdateStats, np.ndarray, np.ndarray]:
-    """The final map of (N, 3) workspace-cm finger samples (`Prepared.map_ws_cm`), interval by interval.
-
-    Returns (map, update totals, centroid history (K, 3) workspace cm, its times (K,) s). Without
-    `history` the samples go in large blocks and the history is empty: the map is bit-identical
-    however the samples are split, and an hour at 240 Hz has 3600 intervals of per-call overhead.
-    """
-    fused = None
-    if cloud is not None:
-        from app.fusion_cli import build_fused_map, update_fingers
-
-        fused = build_fused_map(cfg, cloud_path=cloud)
-        pmap = fused.fused()
-    else:
-        from app.fusion_cli import grid_spec
-
-        pmap = ProbabilisticMap(
-            grid_spec(cfg), make_model(cfg.sensor_model, cfg.sigma_cm, cfg.p_hit), cfg.threshold
-        )
-    if history:
-        bounds = np.append(interval_bounds(t_s, cfg.interval_s), t_s.size)
-    else:
-        bounds = np.append(np.arange(0, t_s.size, BLOCK_SAMPLES), t_s.size)
-    used = outside = nonfinite = 0
-    centroids: list[np.ndarray] = []
-    centroids_t: list[float] = []
-    n = t_s.size
-    start = 0
-    for i in range(1, bounds.size):
-        end = int(bounds[i])
-        if end <= start:
-            continue
-        if fused is not None:
-            st = update_fingers(fused, cfg, xyz_cm[start:end], station[start:end])
-        else:
-            st = pmap.update(xyz_cm[start:end])
-        used += st.used
-        outside += st.outside
-        nonfinite += st.nonfinite
-        if history:
-            centroids.append(pmap.centroid_ws_cm())
-            centroids_t.append(float(t_s[end - 1]))
-        if progress is not None:
-            progress("mapping", end / n)
-        start = end
-    hist = np.array(centroids).reshape(-1, 3)
-    return pmap, UpdateStats(used, outside, nonfinite), hist, np.array(centroids_t)
-
-
 @dataclass(frozen=True)
 class MappedRecording:
     """One recording mapped as `graspmap map` maps it (before any output is written)."""
 
     cfg: ExperimentConfig
     loaded: Any  # devices.io.csv.LoadedSamples
-    prepared: Any  # app.preprocess.Prepared
-    pmap: ProbabilisticMap
-    totals: UpdateStats
-    history: np.ndarray
-    history_t: np.ndarray
-    shape: Any  # mapping.shape.ShapeReport | None
+    mapper: IntervalMapper  # finished; its shape measured unless --no-shape
+
+    @property
+    def pmap(self) -> ProbabilisticMap:
+        """The final map."""
+        return self.mapper.map
+
+    @property
+    def totals(self) -> UpdateStats:
+        """Finger samples used / outside / non-finite."""
+        return self.mapper.mapped
+
+    @property
+    def shape(self) -> Any:
+        """The final map's ShapeReport, or None with --no-shape."""
+        return self.mapper.shape
 
 
 def map_recording(
@@ -174,9 +119,15 @@ def map_recording(
     progress: StderrProgress | None = None,
     history: bool = False,
 ) -> MappedRecording:
-    """Config (a session's own session.toml unless --config), load, preprocess, map and, unless
-    `args.no_shape`, measure one recording. Known failures raise."""
-    from app.preprocess import SamplePreprocessor
+    """Config (a session's own session.toml unless --config), load, then the engine every session
+    runs (`app.engine.IntervalMapper`), and unless `args.no_shape` the shape. Known failures raise.
+
+    history: run the update intervals (the export's centroid history); without it the samples go
+    in as they come (the map is bit-identical however they are split, and an hour at 240 Hz would
+    otherwise cost 3600 small updates).
+    """
+    from app.engine import IntervalMapper
+    from app.maps import make_backend
     from devices.io.csv import load_samples
 
     config_path = args.config
@@ -198,29 +149,20 @@ def map_recording(
     )
     reading = None if progress is None else (lambda f: progress("reading", f))
     loaded = load_samples(recording, progress=reading)
-    prepared = SamplePreprocessor(cfg).process(loaded.batch)
-    pmap, totals, hist, hist_t = build_map(
-        cfg,
-        prepared.map_ws_cm,
-        prepared.map_station,
-        prepared.map_t_s,
-        cloud=args.fuse_cloud,
-        progress=progress,
-        history=history,
-    )
-    shape = None
-    if not args.no_shape:
-        from mapping.shape import measure
-
-        shape = measure(pmap, up=tuple(cfg.workspace().up_ws))
-    return MappedRecording(cfg, loaded, prepared, pmap, totals, hist, hist_t, shape)
+    mapper = IntervalMapper(cfg, make_backend(cfg, cloud=args.fuse_cloud), intervals=history)
+    batch = loaded.batch
+    n = len(batch)
+    for start in range(0, n, FEED_ROWS):
+        mapper.feed(batch.select(slice(start, min(n, start + FEED_ROWS))))  # type: ignore[arg-type]
+        if progress is not None:
+            progress("mapping", min(n, start + FEED_ROWS) / n)
+    mapper.finish(shape=not args.no_shape)
+    return MappedRecording(cfg, loaded, mapper)
 
 
 def run(args: argparse.Namespace) -> int:
-    """Load, preprocess, map, summarise, export (or, with --table, a study). Known failures raise
-    (main prints one line)."""
-    from app.export import export_npz, summary_lines
-
+    """Load, map, summarise, export (or, with --table, a study). Known failures raise (main prints
+    one line)."""
     if args.table is not None:
         from app.study import run_study
 
@@ -237,41 +179,18 @@ def run(args: argparse.Namespace) -> int:
     # only the npz holds the centroid history
     done = map_recording(recording, args, progress=progress, history=args.export is not None)
     progress.done()
-    cfg, loaded, prepared, pmap, totals = done.cfg, done.loaded, done.prepared, done.pmap, done.totals
-    workspace = cfg.workspace()
-    lines = summary_lines(
-        pmap,
-        samples_read=loaded.rows,
-        skipped_nonfinite=loaded.skipped_nonfinite,
-        dropped=prepared.dropped,
-        mapped=totals,
-        workspace=workspace,
-    )
-    shape = done.shape
-    if shape is not None:
-        lines += shape.summary_lines()
-    others = len(loaded.batch) - len(prepared.fingers)
-    if others:
-        lines.insert(1, f"samples of other stations (not fingers): {others}")
+    mapper, loaded = done.mapper, done.loaded
+    lines = mapper.summary_lines(samples_read=loaded.rows, skipped_nonfinite=loaded.skipped_nonfinite)
     if args.export is not None:
-        export_npz(
-            args.export,
-            pmap,
-            samples_used=totals.used,
-            shape=shape if shape is not None else False,
-            workspace=workspace,
-            extra={
-                "centroid_history_cm": done.history,
-                "centroid_history_t_s": done.history_t,
-                "sensor_model": cfg.sensor_model,
-                "sigma_cm": cfg.sigma_cm,
-            },
-        )
+        mapper.export_npz(args.export, shape=not args.no_shape)
         lines.append(f"wrote {args.export}")
     if args.ply is not None:
         from mapping.pointcloud import write_ply
 
-        write_ply(args.ply, workspace.to_tracker(pmap.occupied_centres_ws_cm()), pmap.occupied_probability())
+        pmap = mapper.map
+        write_ply(
+            args.ply, mapper.workspace.to_tracker(pmap.occupied_centres_ws_cm()), pmap.occupied_probability()
+        )
         lines.append(f"wrote {args.ply}")
     print("\n".join(lines))
     return 0

@@ -28,6 +28,7 @@ from devices.io.session import (
     new_session_dir,
     write_session_toml,
 )
+from devices.listener import Listener
 from devices.samples import DeviceEvent, SampleBatch
 
 log = logging.getLogger(__name__)
@@ -42,7 +43,7 @@ def _graspmap_version() -> str:
         return "unknown"
 
 
-class SessionRecorder:
+class SessionRecorder(Listener):
     """Writes a session directory as acquisition goes; an acquisition listener and a context manager.
 
     Files: `samples.csv` (every sample, exact values), `raw.bin` (every byte read from the port),
@@ -175,6 +176,10 @@ class SessionRecorder:
         with self._lock:
             if not self.closed:
                 self._maybe_fsync()
+
+    def stop(self) -> None:
+        """The session is over: `close`."""
+        self.close()
 
     def close(self) -> None:
         """Flush, fsync and close every file; rewrite session.toml with the end time and counts."""

@@ -1,14 +1,8 @@
-"""Helpers behind `--fuse-cloud CLOUD` in `graspmap map`, `live` and `replay`: load a depth-camera cloud
-into the tracker frame and build the fused map (one local map per finger plus vision, issue 5).
+"""The map factory: the workspace grid, the sensor model and the map backend built from a config.
 
-How a command uses them (the cloud is loaded once, at start):
-
-    fmap = build_fused_map(cfg, cloud_path=args.fuse_cloud)      # vision already inserted
-    ...
-    prepared = preprocessor.process(batch)                         # every interval
-    update_fingers(fmap, cfg, prepared.map_ws_cm, prepared.map_station)
-    final = fmap.fused()                                           # the map to export / stream
-    for name in fmap.names: streamer.log_source_map(name, t, k, *source_cells(fmap, name))
+Every path (sessions, `graspmap map`, evaluation, bench) builds its grid, model and map here, so they
+cannot drift apart. `MapBackend` is one object for a plain map and for a fused one (a local map per
+finger, plus vision with `--fuse-cloud`), whose fusion is the map that is streamed and exported.
 """
 
 from __future__ import annotations
@@ -21,7 +15,7 @@ import numpy as np
 from app.config import ConfigError, ExperimentConfig
 from mapping.errors import MappingError
 from mapping.fusion import VISION, CloudModel, FusedMap
-from mapping.grid import GridSpec, UpdateStats
+from mapping.grid import GridSpec, ProbabilisticMap, UpdateStats
 from mapping.pointcloud import read_cloud
 from mapping.sensor_models import SensorModel, make_model
 from mapping.transforms import Pose
@@ -36,6 +30,11 @@ def grid_spec(cfg: ExperimentConfig) -> GridSpec:
     """The workspace grid of `cfg`, in the workspace frame (its minimum corner at the origin): it
     takes workspace-frame points (`Prepared.map_ws_cm`); `cfg.workspace()` places it in the tracker's."""
     return GridSpec(origin_cm=(0.0, 0.0, 0.0), side_cm=cfg.side_cm, cell_cm=cfg.cell_cm)
+
+
+def sensor_model(cfg: ExperimentConfig) -> SensorModel:
+    """The fingers' sensor model of `cfg` (`sensor_model`, `sigma_cm`, `p_hit`)."""
+    return make_model(cfg.sensor_model, cfg.sigma_cm, cfg.p_hit)
 
 
 def tracker_from_camera(cfg: ExperimentConfig) -> Pose:
@@ -72,10 +71,7 @@ def load_vision_cloud(path: str | Path, cfg: ExperimentConfig) -> np.ndarray:
 def source_models(cfg: ExperimentConfig, *, vision: bool = True) -> dict[str, SensorModel]:
     """One source per finger (the config's sensor model and sigma) and, if `vision`, the camera
     (`CloudModel` with `cloud_sigma_cm`)."""
-    sources: dict[str, SensorModel] = {
-        cfg.finger_name(st): make_model(cfg.sensor_model, cfg.sigma_cm, cfg.p_hit)
-        for st in sorted(cfg.fingers)
-    }
+    sources: dict[str, SensorModel] = {cfg.finger_name(st): sensor_model(cfg) for st in sorted(cfg.fingers)}
     if vision:
         sources[VISION] = CloudModel(cfg.cloud_sigma_cm, cfg.p_hit)
     return sources
@@ -126,22 +122,75 @@ def _warn_if_cloud_misses(xyz: np.ndarray, stats: UpdateStats, cfg: ExperimentCo
         )
 
 
-def update_fingers(
-    fmap: FusedMap, cfg: ExperimentConfig, xyz_cm: np.ndarray, station: np.ndarray
-) -> UpdateStats:
-    """Insert mapped finger samples ((N, 3) workspace cm, (N,) station; e.g. a Prepared's map_ws_cm and
-    map_station) into their fingers' local maps; returns the totals over fingers."""
-    names = {int(st): cfg.finger_name(st) for st in cfg.fingers}
-    per = fmap.update_by_station(xyz_cm, station, names)
-    return UpdateStats(
-        sum(s.used for s in per.values()),
-        sum(s.outside for s in per.values()),
-        sum(s.nonfinite for s in per.values()),
-    )
+class MapBackend:
+    """The map the engine writes into: a plain `ProbabilisticMap`, or local maps per source fused.
+
+    `map` is the map that is streamed, measured and exported (the fusion when fusing; bit for bit the
+    plain map when the sources are the fingers only). `insert` routes finger samples; `used`,
+    `outside` and `nonfinite` count the finger samples over all inserts (a fused map's own counters
+    also hold the vision cloud).
+    """
+
+    def __init__(self, cfg: ExperimentConfig, fusion: FusedMap | None = None) -> None:
+        self.cfg = cfg
+        self.fusion = fusion
+        self.map: ProbabilisticMap = (
+            fusion.fused()
+            if fusion is not None
+            else ProbabilisticMap(grid_spec(cfg), sensor_model(cfg), cfg.threshold)
+        )
+        self.totals = UpdateStats(0, 0, 0)
+        self._names = {int(st): cfg.finger_name(st) for st in cfg.fingers}
+        # sources changed since `take_changed` was last called (vision: inserted at start)
+        self._changed: set[str] = set(fusion.names) & {VISION} if fusion is not None else set()
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The fusion sources (fingers, then vision), or () for a plain map."""
+        return self.fusion.names if self.fusion is not None else ()
+
+    def insert(self, xyz_ws_cm: np.ndarray, station: np.ndarray) -> UpdateStats:
+        """Insert (N, 3) workspace-frame cm finger samples (`Prepared.map_ws_cm`) of (N,) stations;
+        the counts of this insert."""
+        if self.fusion is not None:
+            per = self.fusion.update_by_station(xyz_ws_cm, station, self._names)
+            st = UpdateStats(
+                sum(s.used for s in per.values()),
+                sum(s.outside for s in per.values()),
+                sum(s.nonfinite for s in per.values()),
+            )
+            self._changed.update(per)
+        else:
+            st = self.map.update(xyz_ws_cm)
+        t = self.totals
+        self.totals = UpdateStats(t.used + st.used, t.outside + st.outside, t.nonfinite + st.nonfinite)
+        return st
+
+    def take_changed(self) -> set[str]:
+        """The sources changed since the last call (for streaming only what changed)."""
+        out, self._changed = self._changed, set()
+        return out
+
+    def source_cells(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """(occupied cell centres (M, 3) workspace cm, their probability (M,)) of one local map."""
+        assert self.fusion is not None, "a plain map has no sources"
+        m = self.fusion.local(name)
+        return m.occupied_centres_ws_cm(), m.occupied_probability()
+
+    def occupied_per_source(self) -> dict[str, int]:
+        """Occupied cells of each local map ({} for a plain map)."""
+        if self.fusion is None:
+            return {}
+        return {n: int(self.fusion.local(n).occupied_count) for n in self.fusion.names}
 
 
-def source_cells(fmap: FusedMap, name: str) -> tuple[np.ndarray, np.ndarray]:
-    """(occupied cell centres (M, 3) workspace cm, their probability (M,)) of one local map, the
-    arguments `RerunStreamer.log_source_map` takes after `name, t_s, update`."""
-    m = fmap.local(name)
-    return m.occupied_centres_ws_cm(), m.occupied_probability()
+def make_backend(
+    cfg: ExperimentConfig, *, cloud: str | Path | None = None, per_finger: bool = False
+) -> MapBackend:
+    """The backend of a session or `graspmap map`: fused with a cloud file, per finger (fused, no
+    vision) when asked, else a plain map."""
+    if cloud is not None:
+        return MapBackend(cfg, build_fused_map(cfg, cloud_path=cloud))
+    if per_finger:
+        return MapBackend(cfg, FusedMap(grid_spec(cfg), cfg.threshold, source_models(cfg, vision=False)))
+    return MapBackend(cfg)

@@ -1,0 +1,297 @@
+"""The one mapping engine: samples in, map updates out, on the device clock.
+
+Live, demo, replay, `graspmap map`, evaluation and the bench all feed an `IntervalMapper`; they differ
+only in their source, never in how they count intervals or build the map (kiss-icp's one pipeline).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from app.config import ConfigError, ExperimentConfig
+from app.maps import MapBackend, make_backend
+from app.preprocess import Prepared, SamplePreprocessor
+from devices.samples import SampleBatch
+from mapping.grid import ProbabilisticMap, UpdateStats
+
+if TYPE_CHECKING:
+    from mapping.shape import ShapeReport
+
+log = logging.getLogger(__name__)
+
+#: Longest centroid history kept (updates); older entries are dropped so memory stays bounded.
+HISTORY_MAX = 100_000
+#: Most empty interval boundaries run at once after a jump of the device clock (see `_run_due`).
+MAX_CATCH_UP = 1000
+
+
+@dataclass(frozen=True)
+class IntervalUpdate:
+    """The map after one update.
+
+    index: 1, 2, ... (the `update` timeline); t_s: device time of the update (s): the boundary
+    k * interval_s, or for the final update the newest sample time; final: the last update of the
+    run (every sample in); centroid_ws_cm: (3,) workspace frame, NaN when nothing is occupied.
+    """
+
+    index: int
+    t_s: float
+    final: bool
+    centroid_ws_cm: np.ndarray
+
+
+@dataclass(frozen=True)
+class Step:
+    """What one `feed` (or `finish`) did: the preprocessed batch and the updates it completed."""
+
+    prepared: Prepared
+    updates: tuple[IntervalUpdate, ...] = ()
+
+
+@dataclass
+class Counts:
+    """Samples through the engine: every sample fed (all stations), the finger ones, and the finger
+    samples the preprocessor left out by reason."""
+
+    received: int = 0
+    fingers: int = 0
+    dropped: dict[str, int] = field(default_factory=dict)
+
+
+class IntervalMapper:
+    """Preprocess, then insert into the map one update interval at a time (device clock).
+
+    Update k holds the samples with t_s < k * interval_s; it runs once a sample at or after the
+    boundary has been fed. A sample fed after its boundary already ran (a time that went backwards)
+    goes into the next update. So for samples whose times never go backwards, the updates do not
+    depend on how the samples are split into batches, and the final map never depends on the
+    interval (exact fixed-point log-odds).
+
+    cfg: the experiment config (grid, model, fingers, interval_s); backend: the map (default: a plain
+    map of `cfg`); interval_s: overrides cfg.interval_s. intervals=False: no intermediate updates
+    (each batch goes into the map as it comes, the final update is the only one, so the history has
+    one entry): for an offline map that keeps no history, where an hour at 240 Hz would otherwise
+    cost 3600 small updates. The final map is the same bit for bit.
+    """
+
+    def __init__(
+        self,
+        cfg: ExperimentConfig,
+        backend: MapBackend | None = None,
+        *,
+        interval_s: float | None = None,
+        intervals: bool = True,
+    ) -> None:
+        self.cfg = cfg
+        self.intervals = intervals
+        self.backend = backend if backend is not None else make_backend(cfg)
+        self.interval_s = float(interval_s if interval_s is not None else cfg.interval_s)
+        if not (self.interval_s > 0 and math.isfinite(self.interval_s)):
+            raise ConfigError(f"interval is {self.interval_s}, expected a positive number of seconds")
+        self.preprocessor = SamplePreprocessor(cfg)
+        #: where the grid stands in the tracker frame; samples enter the map in its frame
+        self.workspace = cfg.workspace()
+        self.counts = Counts()
+        #: (update, t_s, centroid_ws_cm (3,)) per update, bounded.
+        self.history: deque[tuple[int, float, np.ndarray]] = deque(maxlen=HISTORY_MAX)
+        self.updates = 0
+        self.t_last = 0.0  # newest device time fed (s)
+        self.shape: ShapeReport | None = None  # the final map's, after `finish(shape=True)`
+        self.finished = False
+        self._k = 1  # index of the next interval boundary, at k * interval_s
+        # mapped samples waiting for their update, sorted by update index
+        self._u = np.empty(0, np.int64)
+        self._xyz = np.empty((0, 3))
+        self._station = np.empty(0, np.int64)
+
+    @property
+    def map(self) -> ProbabilisticMap:
+        """The map that is streamed, measured and exported."""
+        return self.backend.map
+
+    @property
+    def mapped(self) -> UpdateStats:
+        """Finger samples inserted / outside the workspace / non-finite so far."""
+        return self.backend.totals
+
+    @property
+    def pending(self) -> int:
+        """Mapped samples waiting for their update."""
+        return int(self._u.size)
+
+    # ------------------------------------------------------------------ feeding
+    def feed(self, batch: SampleBatch) -> Step:
+        """Take one batch (any stations, device time); run the updates whose boundary it passed."""
+        if self.finished:
+            raise RuntimeError("IntervalMapper.feed after finish")
+        if len(batch):
+            self.counts.received += len(batch)
+            self.t_last = max(self.t_last, float(np.max(batch.t_s)))
+        prep = self.preprocessor.process(batch)
+        self.counts.fingers += len(prep.fingers)
+        self._take(prep)
+        return Step(prep, self._run_due())
+
+    def finish(self, *, shape: bool = True) -> Step:
+        """The last update: the samples still held by the preprocessor and every pending sample.
+
+        shape: measure the final map (`mapping.shape.measure`, kept in `self.shape`).
+        """
+        prep = self.preprocessor.flush()
+        self._take(prep)
+        update = self._update(self._u.size, self.t_last, final=True)
+        if shape:
+            self.shape = self.measure()
+        self.finished = True
+        return Step(prep, (update,))
+
+    def _take(self, prep: Prepared) -> None:
+        """Count what was dropped; queue the mapped samples under their update index."""
+        for k, v in prep.dropped.items():
+            self.counts.dropped[k] = self.counts.dropped.get(k, 0) + int(v)
+        t = np.asarray(prep.map_t_s, dtype=np.float64).reshape(-1)
+        if not t.size:
+            return
+        if not self.intervals:
+            self.backend.insert(prep.map_ws_cm, prep.map_station)
+            return
+        # the interval a sample belongs to, or the next update to run if that one already ran
+        with np.errstate(invalid="ignore"):
+            own = np.floor(t / self.interval_s) + 1
+        u = np.maximum(np.nan_to_num(own, nan=self._k, posinf=self._k, neginf=self._k), self._k)
+        u = np.minimum(u, np.iinfo(np.int64).max // 2).astype(np.int64)
+        xyz = np.asarray(prep.map_ws_cm, dtype=np.float64).reshape(-1, 3)
+        st = np.asarray(prep.map_station, dtype=np.int64).reshape(-1)
+        u_all = np.concatenate([self._u, u])
+        order = np.argsort(u_all, kind="stable")
+        self._u = u_all[order]
+        self._xyz = np.concatenate([self._xyz, xyz])[order]
+        self._station = np.concatenate([self._station, st])[order]
+
+    def _run_due(self) -> tuple[IntervalUpdate, ...]:
+        """One update per interval boundary the device clock has passed.
+
+        A run of more than MAX_CATCH_UP empty intervals (a device clock jump, a corrupt timestamp)
+        is skipped instead of producing thousands of identical updates. The decision depends on
+        the sample times only, so live and replay agree.
+        """
+        done: list[IntervalUpdate] = []
+        if not self.intervals:
+            return ()
+        last_due = math.floor(self.t_last / self.interval_s) if math.isfinite(self.t_last) else self._k
+        while self._k <= last_due:
+            next_k = int(self._u[0]) if self._u.size else last_due + 1
+            if next_k - self._k > MAX_CATCH_UP:
+                log.warning(
+                    "device clock jumped to %.1f s: skipping %d empty update intervals",
+                    next_k * self.interval_s,
+                    next_k - self._k,
+                )
+                self._k = next_k
+                if self._k > last_due:
+                    break
+            n = int(np.searchsorted(self._u, self._k, side="right"))
+            done.append(self._update(n, self._k * self.interval_s, final=False))
+            self._k += 1
+        return tuple(done)
+
+    def _update(self, n: int, t_s: float, *, final: bool) -> IntervalUpdate:
+        """Insert the first `n` pending samples and record the update."""
+        if n:
+            self.backend.insert(self._xyz[:n], self._station[:n])
+            self._u, self._xyz, self._station = self._u[n:], self._xyz[n:], self._station[n:]
+        self.updates += 1
+        centroid = self.map.centroid_ws_cm()
+        self.history.append((self.updates, float(t_s), centroid))
+        return IntervalUpdate(self.updates, float(t_s), final, centroid)
+
+    # ------------------------------------------------------------------ results
+    def measure(self) -> ShapeReport:
+        """The shape of the map now (`mapping.shape.measure`, workspace frame, its up axis)."""
+        from mapping.shape import measure
+
+        return measure(self.map, up=tuple(self.workspace.up_ws))
+
+    def export_npz(self, path: str | Path, *, shape: bool = True) -> Path:
+        """Write the map and its history (`app.export.export_npz`); the same keys on every path.
+
+        shape: include the final shape fields (`self.shape`, measured now if `finish` did not).
+        """
+        from app.export import export_npz
+
+        report: ShapeReport | bool = False
+        if shape:
+            if self.shape is None:
+                self.shape = self.measure()
+            report = self.shape
+        extra: dict[str, Any] = {
+            "sensor_model": self.cfg.sensor_model,
+            "sigma_cm": self.cfg.sigma_cm,
+            "interval_s": self.interval_s,
+        }
+        if self.backend.names:
+            extra["sources"] = np.array(self.backend.names)
+        return export_npz(
+            path,
+            self.map,
+            samples_used=self.mapped.used,
+            extra=extra,
+            centroid_history=self.history,
+            threshold=self.cfg.threshold,
+            shape=report,  # type: ignore[arg-type]
+            workspace=self.workspace,
+        )
+
+    def summary_lines(self, *, samples_read: int | None = None, skipped_nonfinite: int = 0) -> list[str]:
+        """The map's summary (`app.export.summary_lines`), with the final shape when measured."""
+        from app.export import summary_lines
+
+        lines = summary_lines(
+            self.map,
+            samples_read=samples_read,
+            skipped_nonfinite=skipped_nonfinite,
+            dropped=self.counts.dropped,
+            mapped=self.mapped,
+            workspace=self.workspace,
+            other_stations=self.counts.received - self.counts.fingers,
+            updates=self.updates if self.intervals else None,
+            interval_s=self.interval_s,
+            sources=self.backend.occupied_per_source(),
+        )
+        if self.shape is not None:
+            lines += self.shape.summary_lines()
+        return lines
+
+
+def batch_from_arrays(t_s: np.ndarray, station: np.ndarray, xyz_cm: np.ndarray) -> SampleBatch:
+    """A SampleBatch of samples produced without the protocol (evaluation, bench): no flags, no
+    contact signal, host times equal to t_s."""
+    t = np.asarray(t_s, dtype=np.float64).reshape(-1)
+    return SampleBatch.from_arrays(
+        t,
+        np.asarray(station, dtype=np.int64).reshape(-1),
+        np.asarray(xyz_cm, dtype=np.float64).reshape(-1, 3),
+    )
+
+
+def map_batches(
+    cfg: ExperimentConfig,
+    batches: Any,
+    *,
+    backend: MapBackend | None = None,
+    shape: bool = True,
+    interval_s: float | None = None,
+) -> IntervalMapper:
+    """Run the engine over an iterable of SampleBatch to the end and return the finished mapper."""
+    mapper = IntervalMapper(cfg, backend, interval_s=interval_s)
+    for batch in batches:
+        mapper.feed(batch)
+    mapper.finish(shape=shape)
+    return mapper
