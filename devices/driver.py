@@ -16,7 +16,6 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from types import TracebackType
 
-import numpy as np
 import serial
 
 from devices.errors import ConfigurationError, DeviceError, LinkError
@@ -40,6 +39,7 @@ from devices.protocol import (
     parse_whoami,
     record_size,
 )
+from devices.records import DEFAULT_UPDATE_HZ, DeviceClock, records_to_batch
 from devices.samples import DeviceEvent, SampleBatch
 
 log = logging.getLogger(__name__)
@@ -47,7 +47,6 @@ log = logging.getLogger(__name__)
 #: URL schemes without a baud rate: the byte-rate check is skipped for them.
 NO_BAUD_SCHEMES = frozenset({"socket", "loop", "virtual", "liberty-usb"})
 CONTINUOUS_RATES = {120: 3, 240: 4}  # R3 / R4
-DEFAULT_UPDATE_HZ = 240.0  # the unit's rate after power-up (frame count step in polled mode)
 STAR_REPLY_WAIT_S = 0.15  # how long to wait for a unit to reject `*` as a station
 DRAIN_MAX_S = 0.05  # longest one read keeps draining bytes that are already waiting
 SETTLE_QUIET_S = 0.1  # after the recovery `P`: silence this long once bytes came ends the settle
@@ -271,13 +270,7 @@ class LibertyDriver:
         self._diagnosed = False
         self._bytes_in = 0
         self._raw_tail = b""
-        self._ts_last: int | None = None
-        self._ts_wrap = 0
-        self._ts0: int | None = None
-        self._frame_last_global: int | None = None
-        self._frame_wrap = 0
-        self._frame0: int | None = None
-        self._host0: float | None = None
+        self._clock = DeviceClock(float(self.continuous_hz or DEFAULT_UPDATE_HZ))
         self._last_frame: dict[int, int] = {}
         self._frame_step: int | None = None
         self._last_flag: dict[int, int] = {}
@@ -855,89 +848,27 @@ class LibertyDriver:
         return batch
 
     def _to_batch(self, records: list[LibertyRecord], host_t: float) -> SampleBatch:
-        n = len(records)
-        t_s = np.empty(n)
-        xyz = np.empty((n, 3))
-        station = np.empty(n, np.int64)
-        frame = np.full(n, -1, np.int64)
-        flags = np.zeros(n, np.uint8)
-        distortion = np.full(n, -1, np.int64)
-        stylus = np.full(n, -1, np.int64)
-        sync = np.full(n, -1, np.int64)
-        quat = np.full((n, 4), np.nan) if self.orientation else None
-        if self._host0 is None:
-            self._host0 = host_t
-        for k, r in enumerate(records):
-            self.records += 1
-            station[k] = r.station
-            xyz[k] = (
-                r.position
-                if r.position is not None
-                else (r.position_ext if r.position_ext is not None else (np.nan,) * 3)
-            )
-            t_s[k] = self._device_time(r, host_t)
-            if r.frame is not None:
-                frame[k] = r.frame
-                if self.continuous_hz:
-                    self._check_frame(r.station, r.frame, float(t_s[k]))
-            flags[k] = r.error & 0xFF
-            self._check_flag(r.station, r.error, float(t_s[k]))
-            if r.distortion is not None:
-                distortion[k] = r.distortion
-                if self._last_distortion.get(r.station, 0) != r.distortion:
+        """The records as a batch (the one conversion, this connection's clock), then the checks
+        that raise events: frame gaps (continuous mode), error flags, distortion changes."""
+        batch = records_to_batch(records, self._clock, host_t_s=host_t)
+        self.records += len(batch)
+        for k in range(len(batch)):
+            st, t_k = int(batch.station[k]), float(batch.t_s[k])
+            if self.continuous_hz and batch.frame[k] >= 0:
+                self._check_frame(st, int(batch.frame[k]), t_k)
+            self._check_flag(st, records[k].error, t_k)
+            level = int(batch.distortion[k])
+            if level >= 0:
+                if self._last_distortion.get(st, 0) != level:
                     self._event(
                         "distortion",
-                        f"station {r.station}: distortion level "
-                        f"{r.distortion} (0 none, 1 minor, 2 significant)",
-                        float(t_s[k]),
-                        station=r.station,
-                        level=r.distortion,
+                        f"station {st}: distortion level {level} (0 none, 1 minor, 2 significant)",
+                        t_k,
+                        station=st,
+                        level=level,
                     )
-                self._last_distortion[r.station] = r.distortion
-            if r.stylus is not None:
-                stylus[k] = r.stylus
-            if r.sync is not None:
-                sync[k] = r.sync
-            if quat is not None and r.quaternion is not None:
-                quat[k] = r.quaternion
-        return SampleBatch.from_arrays(
-            t_s,
-            station,
-            xyz,
-            frame=frame,
-            flags=flags,
-            distortion=distortion,
-            stylus=stylus,
-            sync=sync,
-            host_t_s=np.full(n, host_t),
-            quat_wxyz=quat,
-        )
-
-    def _device_time(self, r: LibertyRecord, host_t: float) -> float:
-        """Seconds since the first record: timestamp item, else frame / rate, else host clock."""
-        if r.timestamp_ms is not None:
-            if (
-                self._ts_last is not None
-                and r.timestamp_ms < self._ts_last
-                and (self._ts_last - r.timestamp_ms) > _U32 // 2
-            ):
-                self._ts_wrap += _U32
-            self._ts_last = r.timestamp_ms
-            t = r.timestamp_ms + self._ts_wrap
-            if self._ts0 is None:
-                self._ts0 = t
-            return (t - self._ts0) / 1000.0
-        if r.frame is not None:
-            last = self._frame_last_global
-            if last is not None and r.frame < last and last - r.frame > _U32 // 2:
-                self._frame_wrap += _U32
-            self._frame_last_global = r.frame
-            f = r.frame + self._frame_wrap
-            if self._frame0 is None:
-                self._frame0 = f
-            return (f - self._frame0) / float(self.continuous_hz or DEFAULT_UPDATE_HZ)
-        assert self._host0 is not None
-        return host_t - self._host0
+                self._last_distortion[st] = level
+        return batch
 
     def _check_frame(self, st: int, frame: int, t_s: float) -> None:
         """Continuous mode only: a frame-count gap means records were lost on the way."""

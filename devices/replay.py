@@ -1,7 +1,4 @@
-"""Replay as a source: a recorded session (or samples CSV) played back at its pace, faster, or at once.
-
-Also `records_to_batch`, the batch of a list of decoded records (used by `devices.io.raw`).
-"""
+"""Replay as a source: a recorded session (or samples CSV) played back at its pace, faster, or at once."""
 
 from __future__ import annotations
 
@@ -10,16 +7,12 @@ import threading
 import time
 from pathlib import Path
 from types import TracebackType
-from typing import Any
 
 import numpy as np
 
 from devices.errors import ConfigurationError, RecordingError
 from devices.io.csv import LoadedSamples, load_samples
 from devices.samples import DeviceEvent, SampleBatch
-
-#: The unit's update rate after power-up: the frame-count step of polled records (as the driver).
-DEFAULT_UPDATE_HZ = 240.0
 
 
 class ReplaySource:
@@ -155,60 +148,4 @@ def _with_host_time(batch: SampleBatch, host_t_s: float) -> SampleBatch:
         host_t_s=np.full(len(batch), host_t_s),
         quat_wxyz=batch.quat_wxyz,
         euler_deg=batch.euler_deg,
-    )
-
-
-def records_to_batch(records: list[Any], *, rate_hz: float | None = None) -> SampleBatch:
-    """Data records (protocol `LibertyRecord`) of one connection as a SampleBatch, host times NaN.
-
-    t_s, as the driver computes it: seconds since the first record, from the timestamp item (ms,
-    32-bit wrap undone) when present, else from the frame count / `rate_hz` (wrap undone), else NaN.
-    Positions are in the unit's length unit (cm after `U1`).
-    """
-    n = len(records)
-    if n == 0:
-        return SampleBatch.empty()
-
-    def opt(name: str) -> np.ndarray | None:
-        vals = [getattr(r, name) for r in records]
-        if all(v is None for v in vals):
-            return None
-        return np.array([-1 if v is None else v for v in vals], dtype=np.int64)
-
-    def unwrap(a: np.ndarray) -> np.ndarray:
-        wraps = np.concatenate(([0], np.cumsum(np.diff(a) < -(1 << 31))))
-        return a + wraps * (1 << 32)
-
-    def pos(r: Any) -> Any:
-        if r.position is not None:
-            return r.position
-        return r.position_ext if r.position_ext is not None else (np.nan,) * 3
-
-    xyz = np.array([pos(r) for r in records], dtype=np.float64)
-    ts = opt("timestamp_ms")
-    frame = opt("frame")
-    if ts is not None:
-        t = unwrap(ts)
-        t_s = (t - t[0]) / 1000.0
-    elif frame is not None and rate_hz:
-        f = unwrap(frame)
-        t_s = (f - f[0]) / float(rate_hz)
-    else:
-        t_s = np.full(n, np.nan)
-    quat = None
-    if any(r.quaternion is not None for r in records):
-        quat = np.array(
-            [r.quaternion if r.quaternion is not None else (np.nan,) * 4 for r in records], dtype=np.float64
-        )
-    return SampleBatch.from_arrays(
-        t_s,
-        np.array([r.station for r in records], dtype=np.int64),
-        xyz,
-        frame=frame,
-        flags=np.array([r.error & 0xFF for r in records], dtype=np.uint8),
-        distortion=opt("distortion"),
-        stylus=opt("stylus"),
-        sync=opt("sync"),
-        host_t_s=np.full(n, np.nan),
-        quat_wxyz=quat,
     )

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from devices.errors import RecordingError
 from devices.io.session import RAW_NAME, SESSION_NAME, read_events, read_session
-from devices.replay import DEFAULT_UPDATE_HZ, records_to_batch
+from devices.records import DEFAULT_UPDATE_HZ, records_to_batch
 from devices.samples import SampleBatch
 
 
