@@ -852,13 +852,14 @@ class LibertyDriver:
         that raise events: frame gaps (continuous mode), error flags, distortion changes."""
         batch = records_to_batch(records, self._clock, host_t_s=host_t)
         self.records += len(batch)
-        for k in range(len(batch)):
-            st, t_k = int(batch.station[k]), float(batch.t_s[k])
-            if self.continuous_hz and batch.frame[k] >= 0:
-                self._check_frame(st, int(batch.frame[k]), t_k)
-            self._check_flag(st, records[k].error, t_k)
-            level = int(batch.distortion[k])
-            if level >= 0:
+        continuous = bool(self.continuous_hz)
+        for r, t_k in zip(records, batch.t_s.tolist(), strict=True):
+            st = r.station
+            if continuous and r.frame is not None:
+                self._check_frame(st, r.frame, t_k)
+            self._check_flag(st, r.error, t_k)
+            level = r.distortion
+            if level is not None:
                 if self._last_distortion.get(st, 0) != level:
                     self._event(
                         "distortion",

@@ -94,24 +94,32 @@ def records_to_batch(
     n = len(records)
     if n == 0:
         return SampleBatch.empty()
-
-    def ints(name: str) -> np.ndarray:
-        return np.array([-1 if (v := getattr(r, name)) is None else v for r in records], dtype=np.int64)
-
-    t_s = np.array([clock.time_s(r.timestamp_ms, r.frame, host_t_s) for r in records], dtype=np.float64)
+    # one pass over the records (the driver's hot path at 240 Hz x 16 stations)
+    time_s = clock.time_s
+    t_s, station, xyz, frame, flags, distortion, stylus, sync, quats = ([] for _ in range(9))
+    for r in records:
+        t_s.append(time_s(r.timestamp_ms, r.frame, host_t_s))
+        station.append(r.station)
+        xyz.append(_position(r))
+        frame.append(-1 if r.frame is None else r.frame)
+        flags.append(r.error & 0xFF)
+        distortion.append(-1 if r.distortion is None else r.distortion)
+        stylus.append(-1 if r.stylus is None else r.stylus)
+        sync.append(-1 if r.sync is None else r.sync)
+        quats.append(r.quaternion)
     quat = None
-    if any(r.quaternion is not None for r in records):
+    if any(q is not None for q in quats):
         nan4 = (math.nan,) * 4
-        quat = np.array([r.quaternion if r.quaternion is not None else nan4 for r in records], np.float64)
+        quat = np.array([nan4 if q is None else q for q in quats], dtype=np.float64)
     return SampleBatch.from_arrays(
-        t_s,
-        np.array([r.station for r in records], dtype=np.int64),
-        np.array([_position(r) for r in records], dtype=np.float64).reshape(n, 3),
-        frame=ints("frame"),
-        flags=np.array([r.error & 0xFF for r in records], dtype=np.uint8),
-        distortion=ints("distortion"),
-        stylus=ints("stylus"),
-        sync=ints("sync"),
+        np.array(t_s, dtype=np.float64),
+        np.array(station, dtype=np.int64),
+        np.array(xyz, dtype=np.float64).reshape(n, 3),
+        frame=np.array(frame, dtype=np.int64),
+        flags=np.array(flags, dtype=np.uint8),
+        distortion=np.array(distortion, dtype=np.int64),
+        stylus=np.array(stylus, dtype=np.int64),
+        sync=np.array(sync, dtype=np.int64),
         host_t_s=np.full(n, host_t_s),
         quat_wxyz=quat,
     )
