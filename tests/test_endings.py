@@ -16,6 +16,7 @@ import numpy as np
 from test_pipeline import _write_csv
 
 from app.config import ExperimentConfig, config_to_toml
+from app.engine import IntervalMapper
 from app.pipeline import Session
 from app.streaming import RerunStreamer
 from devices.io.recorder import SessionRecorder
@@ -35,10 +36,10 @@ class _InterruptedWhileClosing(SessionRecorder):
 class _InterruptedWhileUpdating(RerunStreamer):
     """A streamer that gets Ctrl-C during the last map update."""
 
-    def log_update(self, snap) -> None:  # type: ignore[no-untyped-def]
+    def log_interval(self, update, mapper) -> None:  # type: ignore[no-untyped-def]
         if self.final_seen:
             os.kill(os.getpid(), signal.SIGINT)
-        super().log_update(snap)
+        super().log_interval(update, mapper)
 
     final_seen = False
 
@@ -49,7 +50,11 @@ def test_ctrl_c_during_the_finish_cuts_no_step(tmp_path: Path) -> None:
     rec = _InterruptedWhileClosing(tmp_path / "s", config_toml=config_to_toml(cfg), identity="t")
     streamer = _InterruptedWhileUpdating(cfg, None)
     session = Session(
-        cfg, lambda: ReplaySource(csv, speed=math.inf), streamer, recorder=rec, export=tmp_path / "m.npz"
+        lambda: ReplaySource(csv, speed=math.inf),
+        IntervalMapper(cfg),
+        streamer,
+        listeners=[rec],
+        export=tmp_path / "m.npz",
     )
     original = session._final_update
 
@@ -62,11 +67,12 @@ def test_ctrl_c_during_the_finish_cuts_no_step(tmp_path: Path) -> None:
     assert res.error is None and res.interrupts_during_finish == 2
     assert rec.closed  # the close ran to its end after the interrupt
     toml = tomllib.loads((tmp_path / "s" / "session.toml").read_text())
-    assert "end_time" in toml["session"] and toml["session"]["rows"] == res.samples_received
+    m = session.mapper
+    assert "end_time" in toml["session"] and toml["session"]["rows"] == m.counts.received
     with np.load(tmp_path / "m.npz") as z:  # the last update and the export ran whole
-        assert int(z["samples_used"]) == res.samples_used > 0
-        assert int(z["occupied_count"]) == res.occupied_count
-    assert res.shape is not None
+        assert int(z["samples_used"]) == m.mapped.used > 0
+        assert int(z["occupied_count"]) == m.map.occupied_count
+    assert m.shape is not None
 
 
 def _demo(
