@@ -13,7 +13,6 @@ from pathlib import Path
 
 from app.commands._session_args import format_summary
 from app.config import ExperimentConfig, config_to_toml
-from app.pipeline import SessionResult
 from devices.io.recorder import SessionRecorder
 from devices.samples import DeviceEvent
 
@@ -69,8 +68,19 @@ def test_the_units_identity_is_in_session_toml_as_soon_as_it_answers(tmp_path: P
 
 
 def test_the_summary_says_both_counts_when_the_file_and_the_map_differ(tmp_path: Path) -> None:
-    res = SessionResult(samples_received=1239, samples_used=1239, session_dir=tmp_path, recorded_rows=1252)
-    text = format_summary("live", res, ExperimentConfig(), None)
+    from app.engine import IntervalMapper
+    from app.pipeline import Session
+    from app.streaming import RerunStreamer
+    from mapping.grid import UpdateStats
+
+    def summary(received: int, used: int, rows: int) -> str:
+        cfg = ExperimentConfig()
+        mapper = IntervalMapper(cfg)
+        mapper.counts.received = received
+        mapper.backend.totals = UpdateStats(used, 0, 0)
+        session = Session(lambda: None, mapper, RerunStreamer(cfg, None))
+        return format_summary("live", session, None, tmp_path, rows)
+
+    text = summary(1239, 1239, 1252)
     assert "samples.csv holds 1252 rows, the session received 1239 samples and mapped 1239" in text
-    same = SessionResult(samples_received=1239, samples_used=1200, session_dir=tmp_path, recorded_rows=1239)
-    assert "samples.csv holds" not in format_summary("live", same, ExperimentConfig(), None)
+    assert "samples.csv holds" not in summary(1239, 1200, 1239)
