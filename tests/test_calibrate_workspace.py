@@ -113,14 +113,14 @@ def test_a_session_on_the_tilted_table_stands_the_object_upright(
         assert 2.0 * math.degrees(math.acos(min(1.0, abs(q[3])))) > 150.0  # z up: turned past 165 deg
 
 
-def calibrate_live(tilt_deg: float, axis_deg: float, write: Path) -> dict:
+def calibrate_live(tilt_deg: float, axis_deg: float, write: Path, *extra: str) -> dict:
     """`graspmap calibrate workspace` through the driver against the virtual table: the JSON result.
 
     Continuous output: the unit sends every cycle of its simulated clock however busy the machine,
     and its noise is keyed by cycle, so the touches are the same samples on every run."""
     url = f"virtual://bottle?touch=1&tilt={tilt_deg:g}&tilt_axis={axis_deg:g}&speed=8"
     argv = ["calibrate", "workspace", "--port", url, "--continuous", "120", "--station", "2"]
-    argv += ["--seconds", "19", "--json", "--write-config", str(write), "--no-progress"]
+    argv += ["--seconds", "19", "--json", "--write-config", str(write), "--no-progress", *extra]
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):  # also used by a module fixture: capsys is per test
         assert main(argv) == 0
@@ -212,3 +212,18 @@ def test_calibration_refuses_bad_touches_with_one_line(tmp_path: Path, capsys: p
     ws.write_text("[map]\ncell_cm = 0.5\n")
     assert main(["calibrate", "workspace", str(short), "--station", "2", "--write-config", str(ws)]) == 2
     assert ws.read_text() == "[map]\ncell_cm = 0.5\n"
+
+
+def test_a_recorded_live_calibration_calibrates_again_offline(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    live = calibrate_live(
+        TILT_DEG, TILT_AXIS_DEG, tmp_path / "ws.toml", "--record", str(tmp_path / "touches")
+    )
+    capsys.readouterr()
+    assert (tmp_path / "touches" / "samples.csv").is_file()
+    assert main(["calibrate", "workspace", str(tmp_path / "touches"), "--station", "2", "--json"]) == 0
+    again = json.loads(capsys.readouterr().out)
+    assert again["touches"] == live["touches"]
+    np.testing.assert_allclose(again["table_normal"], live["table_normal"], atol=1e-9)
+    np.testing.assert_allclose(again["table_point_cm"], live["table_point_cm"], atol=1e-9)
