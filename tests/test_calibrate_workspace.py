@@ -135,7 +135,8 @@ def test_demo_on_a_tilted_table_maps_the_cells_of_the_level_one(tmp_path: Path) 
         ws = tmp_path / f"ws{tilt:g}.toml"
         calibrate_live(tilt, 0.0, ws)
         out = tmp_path / f"demo{tilt:g}.npz"
-        argv = ["demo", "--seconds", "40", "--speed", "10", "--table-tilt", f"{tilt:g}", "--config", str(ws)]
+        # the seed's 90 s: a shorter exploration leaves the sizes at the mercy of a few cells
+        argv = ["demo", "--seconds", "90", "--speed", "10", "--table-tilt", f"{tilt:g}", "--config", str(ws)]
         argv += [
             "--headless",
             "--export",
@@ -150,7 +151,7 @@ def test_demo_on_a_tilted_table_maps_the_cells_of_the_level_one(tmp_path: Path) 
     level, tilted = exports[0.0], exports[TILT_DEG]
     a = {tuple(c) for c in level["occupied_ijk"]}
     b = {tuple(c) for c in tilted["occupied_ijk"]}
-    assert len(a) > 200
+    assert len(a) > 300
     # the same cells: the two calibrations differ by the unit's rounding of the touches (hundredths
     # of a millimetre), which moves only cells within a hair of the 0.7 threshold
     assert len(a ^ b) <= 0.06 * len(a)
@@ -161,6 +162,7 @@ def test_demo_on_a_tilted_table_maps_the_cells_of_the_level_one(tmp_path: Path) 
     assert np.median([abs(p_level[c] - p_tilted[c]) for c in both]) < 0.02
     for key in ("extent_cm", "height_cm", "max_diameter_cm"):
         np.testing.assert_allclose(tilted[key], level[key], atol=0.05)  # the same sizes
+    assert float(tilted["height_cm"]) == pytest.approx(get_object("bottle").height_cm, abs=1.0)
     assert str(tilted["workspace_placed_by"]) == "table"
 
 
