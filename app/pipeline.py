@@ -22,10 +22,12 @@ import numpy as np
 from app.engine import IntervalMapper, Step
 from app.interrupts import InterruptShield
 from app.streaming import RerunStreamer
+from devices.acquisition import OVERRUN_KIND, SampleQueue
 from devices.listener import Listener
 from devices.samples import DeviceEvent, SampleBatch
 
 if TYPE_CHECKING:
+    from devices.io.recorder import CatchUp
     from mapping.grid import ProbabilisticMap
 
 log = logging.getLogger(__name__)
@@ -34,8 +36,10 @@ log = logging.getLogger(__name__)
 DRAIN_S = 0.05
 #: How often the progress callback is called (wall s).
 PROGRESS_PERIOD_S = 0.5
-#: Batches the acquisition queue holds before the producer has to drop (it reports queue_full).
-QUEUE_MAX = 10_000
+#: Samples the queue between acquisition and mapping holds (about 30 MB; 17 s at 240 Hz x 8
+#: stations). When it is full, a session with a recorder overruns and catches up from the
+#: recording; a replay waits (devices/acquisition.py states both policies).
+QUEUE_MAX_SAMPLES = 1 << 15
 
 
 @dataclass(frozen=True)
@@ -69,6 +73,7 @@ class SessionResult:
     lag_s_max: float = 0.0
     update_s_max: float = 0.0  # the longest map update with its streaming, wall seconds
     interrupts_during_finish: int = 0  # Ctrl-C / SIGTERM counted (not raised) while finishing
+    caught_up: int = 0  # samples mapped from the recording after an overrun
 
 
 class Session:
@@ -88,6 +93,11 @@ class Session:
     export: path of the .npz written at the end (or None).
     progress: called about every PROGRESS_PERIOD_S with a `Progress`, from the calling thread,
         and once at the end.
+    catch_up: where the mapping side catches up when it falls behind (`CatchUp` over the
+        session's recorder): with it the acquisition thread overruns (keeps reading the device,
+        stops queuing, says so) and the samples it skipped are read back from the recording and
+        mapped in order, so the map is the one a consumer that never stalled would have made;
+        without it (a replay) the thread waits for room.
     reconnect: reconnect when the link drops; stop_event: set it to end the session (SIGTERM).
     """
 
@@ -102,6 +112,7 @@ class Session:
         max_wall_s: float | None = None,
         export: str | Path | None = None,
         progress: Callable[[Progress], None] | None = None,
+        catch_up: CatchUp | None = None,
         reconnect: bool = True,
         stop_event: threading.Event | None = None,
     ) -> None:
@@ -109,6 +120,7 @@ class Session:
         self.mapper = mapper
         self.streamer = streamer
         self.listeners = tuple(listeners)
+        self.catch_up = catch_up
         self.seconds = None if seconds is None else float(seconds)
         self.max_wall_s = None if max_wall_s is None else float(max_wall_s)
         self._note = ""  # shown on the progress line (a stall, a lost link)
@@ -116,7 +128,7 @@ class Session:
         self.progress = progress
         self.reconnect = reconnect
         self.stop_event = stop_event or threading.Event()
-        self.queue: queue.Queue[Any] = queue.Queue(maxsize=QUEUE_MAX)
+        self.queue = SampleQueue(QUEUE_MAX_SAMPLES)
         self.result = SessionResult()
         self._acq: Any = None
         self._host_last = -math.inf  # host arrival time (monotonic s) of the newest sample drained
@@ -146,11 +158,13 @@ class Session:
         self._last_progress = (self._t0, 0)
         self.streamer.log_static()
         self.streamer.log_text("session", "session started", 0.0)
+        listeners = self.listeners + ((self.catch_up,) if self.catch_up is not None else ())
         acq = AcquisitionThread(
             self.source_factory,
             self.queue,
-            listeners=self.listeners,
+            listeners=listeners,  # the catch-up after the recorder: it reads the recorder's position
             until_s=self.seconds,
+            overrun=self.catch_up is not None,
             reconnect=self.reconnect,
         )
         self._acq = acq
@@ -208,6 +222,8 @@ class Session:
                 self._take_batch(item)
             elif isinstance(item, DeviceEvent):
                 self._take_event(item)
+                if item.kind == OVERRUN_KIND and item.data.get("phase") == "end":
+                    self._catch_up_from_recording(item)
             else:
                 log.warning("ignoring %r on the acquisition queue", type(item).__name__)
 
@@ -230,6 +246,19 @@ class Session:
         self.streamer.log_prepared(step.prepared)
         for update in step.updates:
             self.streamer.log_interval(update, self.mapper)
+
+    def _catch_up_from_recording(self, event: DeviceEvent) -> None:
+        """Map the samples an overrun skipped, read back from the recording in order."""
+        first, n = int(event.data["first_sample"]), int(event.data["samples"])
+        if self.catch_up is None:
+            log.error("%d samples from number %d were not queued and there is no recording", n, first)
+            return
+        got = 0
+        for batch in self.catch_up.read(first, n):
+            got += len(batch)
+            self._stream(self.mapper.feed(batch))
+        self.result.caught_up += got
+        log.info("caught up: %d recorded samples mapped", got)
 
     def _take_event(self, event: DeviceEvent) -> None:
         res = self.result

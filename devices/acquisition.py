@@ -1,9 +1,17 @@
 """The acquisition thread: reads a source, feeds listeners (the recorder) first, then a bounded queue.
 
-Nothing acquired is dropped: when the queue is full the thread holds batches and reports `queue_full`;
-when the link drops (also during the first set-up, once the port had opened) it reports `link_lost`,
-reconnects with backoff and reports `reconnected`. A source with a `give_up_s` (the driver) ends the
-thread with `GaveUpError` when no sample has come for that long, reconnections included.
+The queue to the mapping side is bounded (`SampleQueue`, by samples). When it is full, one of two
+stated policies applies, and neither loses a sample or grows without bound:
+- wait (default; a replay, whose file is the recording): stop reading the source until there is
+  room, and say so once (`queue_full`);
+- overrun (a live session with a recorder): keep reading the device and feeding the listeners (the
+  recorder never loses a sample), stop queuing, say so (`overrun` to the listeners at once), and when
+  there is room again queue one `overrun` event naming the samples skipped (`first_sample`,
+  `samples`), which the consumer reads back from the recording (`devices.io.recorder.CatchUp`).
+When the link drops (also during the first set-up, once the port had opened) the thread reports
+`link_lost`, reconnects with backoff and reports `reconnected`. A source with a `give_up_s` (the
+driver) ends the thread with `GaveUpError` when no sample has come for that long, reconnections
+included.
 """
 
 from __future__ import annotations
@@ -12,6 +20,7 @@ import logging
 import queue
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Iterable, Sequence
 from types import TracebackType
 from typing import Any, Protocol
@@ -26,6 +35,118 @@ log = logging.getLogger(__name__)
 
 #: The `kind` of the DeviceEvent the thread puts on the queue when it failed; `.check()` re-raises.
 ERROR_KIND = "error"
+#: The `kind` of the events of the overrun policy (data `phase`: "start" to the listeners, "end" on
+#: the queue with `first_sample` and `samples`: the samples the consumer has to read back).
+OVERRUN_KIND = "overrun"
+#: Most events held for the queue during an overrun; more are only seen by the listeners (and
+#: counted in the overrun event as `events_not_queued`).
+MAX_HELD_EVENTS = 1000
+
+
+class SampleQueue:
+    """A FIFO of `SampleBatch` and `DeviceEvent` items bounded by the samples it holds.
+
+    `full()` once `max_samples` are held (an event counts as one sample); a `put` is never refused
+    below that, so the most it holds is max_samples plus one batch. The `queue.Queue` calls the
+    acquisition thread and the session use: `put(item, timeout)`, `put_nowait`, `get(timeout)`,
+    `get_nowait`, `empty`, `full`, `qsize` (items), raising `queue.Full` / `queue.Empty`.
+    `held_max` is the most samples ever held (for the bounded-memory guarantee).
+    """
+
+    def __init__(self, max_samples: int) -> None:
+        if max_samples < 1:
+            raise ValueError(f"max_samples is {max_samples}, expected >= 1")
+        self.max_samples = int(max_samples)
+        self.held = 0
+        self.held_max = 0
+        self._items: deque[Any] = deque()
+        self._cond = threading.Condition()
+
+    @staticmethod
+    def _size(item: Any) -> int:
+        return len(item) if isinstance(item, SampleBatch) else 1
+
+    def full(self) -> bool:
+        """True when `max_samples` or more are held."""
+        with self._cond:
+            return self.held >= self.max_samples
+
+    def empty(self) -> bool:
+        """True when nothing is held."""
+        with self._cond:
+            return not self._items
+
+    def qsize(self) -> int:
+        """Items held."""
+        with self._cond:
+            return len(self._items)
+
+    def put(self, item: Any, block: bool = True, timeout: float | None = None) -> None:
+        """Append `item`, waiting up to `timeout` for room; raises queue.Full."""
+        with self._cond:
+
+            def room() -> bool:
+                return self.held < self.max_samples
+
+            if not room() and (not block or not self._cond.wait_for(room, timeout)):
+                raise queue.Full
+            self._items.append(item)
+            self.held += self._size(item)
+            self.held_max = max(self.held_max, self.held)
+            self._cond.notify_all()
+
+    def put_nowait(self, item: Any) -> None:
+        """`put` without waiting."""
+        self.put(item, block=False)
+
+    def get(self, block: bool = True, timeout: float | None = None) -> Any:
+        """The oldest item, waiting up to `timeout`; raises queue.Empty."""
+        with self._cond:
+
+            def ready() -> bool:
+                return bool(self._items)
+
+            if not ready() and (not block or not self._cond.wait_for(ready, timeout)):
+                raise queue.Empty
+            item = self._items.popleft()
+            self.held -= self._size(item)
+            self._cond.notify_all()
+            return item
+
+    def get_nowait(self) -> Any:
+        """`get` without waiting."""
+        return self.get(block=False)
+
+
+class _Gap:
+    """Samples delivered to the listeners but not queued (an overrun), by sequence number."""
+
+    def __init__(self, first_sample: int, t_s: float) -> None:
+        self.first_sample = first_sample
+        self.samples = 0
+        self.t_first_s = t_s
+        self.t_last_s = t_s
+        self.events_not_queued = 0
+
+    def event(self) -> DeviceEvent:
+        """The `overrun` event the consumer catches up from."""
+        return DeviceEvent(
+            OVERRUN_KIND,
+            f"mapping fell behind: {self.samples} sample(s) from {self.t_first_s:.3f} s to "
+            f"{self.t_last_s:.3f} s were recorded but not queued; catching up from the recording",
+            self.t_first_s,
+            data={
+                "phase": "end",
+                "first_sample": self.first_sample,
+                "samples": self.samples,
+                "t_first_s": self.t_first_s,
+                "t_last_s": self.t_last_s,
+                "events_not_queued": self.events_not_queued,
+            },
+        )
+
+
+_GAP_MARK = object()  # where in the pending items a gap's overrun event goes
 
 
 class GaveUpError(DeviceError):
@@ -53,8 +174,11 @@ class AcquisitionThread:
     before the queue, so a stalled consumer cannot lose data for them; `tick()` is called on every
     loop turn. until_s: the session ends at this device time: only the samples before it are
     delivered, then the thread ends as for an exhausted source (`reached_until` is set).
-    Counters: `batches`, `samples`, `reconnects`, `queue_full` (episodes), `held_max` (most samples
-    held back at once).
+    overrun: the policy when the queue is full (module docstring): False = wait, True = overrun
+    (only with a recording to catch up from). `samples` numbers the samples in delivery order:
+    an overrun's `first_sample` is that number (the recorder's row).
+    Counters: `batches`, `samples`, `reconnects`, `queue_full` (wait episodes), `overruns`
+    (episodes), `overrun_samples`, `held_max` (most samples held back in the thread at once).
 
     Session time stays continuous across reconnections: a new connection's device clock restarts
     (the driver counts from its first record), so when its first batch is earlier than the last
@@ -70,6 +194,7 @@ class AcquisitionThread:
         *,
         listeners: Iterable[Listener] = (),
         until_s: float | None = None,
+        overrun: bool = False,
         reconnect: bool = True,
         backoff_s: Sequence[float] = (0.1, 0.2, 0.5, 1.0, 2.0),
         max_queue_wait_s: float = 0.01,
@@ -83,6 +208,7 @@ class AcquisitionThread:
         self.listeners = list(listeners)
         self.until_s = None if until_s is None else float(until_s)
         self.reached_until = False
+        self.overrun = overrun
         self.reconnect = reconnect
         self.backoff_s = tuple(float(b) for b in backoff_s)
         self.max_queue_wait_s = float(max_queue_wait_s)
@@ -93,12 +219,15 @@ class AcquisitionThread:
         self.samples = 0
         self.reconnects = 0
         self.queue_full = 0
+        self.overruns = 0
+        self.overrun_samples = 0
         self.held_max = 0
         self.exhausted = False
         self._stop = threading.Event()
         self.done = threading.Event()
-        self._pending: list[SampleBatch | DeviceEvent] = []
+        self._pending: list[Any] = []  # SampleBatch, DeviceEvent or _GAP_MARK, in order
         self._full = False
+        self._gap: _Gap | None = None
         # session clock across reconnections
         self._t_last: float | None = None
         self._host_last = 0.0
@@ -142,6 +271,9 @@ class AcquisitionThread:
         if self._thread.is_alive():
             return []
         items, self._pending = self._pending, []
+        if self._gap is not None:
+            items = [self._gap.event() if i is _GAP_MARK else i for i in items]
+            self._gap = None
         return items
 
     def __enter__(self) -> AcquisitionThread:
@@ -161,6 +293,11 @@ class AcquisitionThread:
             if self.samples == 0:
                 self._last_sample_t = time.monotonic()  # quiet is counted from the end of set-up
             while source is not None and not self._stop.is_set():
+                if self._pending and not self.overrun:
+                    # the wait policy: no more reading until what was read is queued
+                    self._flush(wait_s=None)
+                    if self._stop.is_set():
+                        break
                 try:
                     batch = source.read(timeout_s=self.read_timeout_s)
                     events = source.events()
@@ -366,11 +503,37 @@ class AcquisitionThread:
             batch = batch.select(batch.t_s < self.until_s)
             if not len(batch):
                 return
+        if self.overrun and self._gap is None and (self._full or self.out_queue.full()):
+            self._start_gap(batch)  # before the listeners: the recorder's row is `first_sample`
         for listener in self.listeners:
             listener.on_batch(batch)
         self.batches += 1
         self.samples += len(batch)
-        self._pending.append(batch)
+        gap = self._gap
+        if gap is None:
+            self._pending.append(batch)
+            return
+        gap.samples += len(batch)
+        gap.t_last_s = max(gap.t_last_s, float(np.max(batch.t_s)))
+        self.overrun_samples += len(batch)
+
+    def _start_gap(self, batch: SampleBatch) -> None:
+        """The overrun policy: from this batch on, samples go to the listeners only until there is
+        room again; the listeners hear it now, the consumer with the overrun event."""
+        gap = self._gap = _Gap(self.samples, float(batch.t_s[0]))
+        self.overruns += 1
+        ev = DeviceEvent(
+            OVERRUN_KIND,
+            f"mapping fell behind at {gap.t_first_s:.3f} s: samples from number {gap.first_sample} "
+            "are recorded but not queued until there is room; the mapping side catches up from the "
+            "recording",
+            gap.t_first_s,
+            data={"phase": "start", "first_sample": gap.first_sample, "episodes": self.overruns},
+        )
+        log.warning("%s", ev.message)
+        for listener in self.listeners:
+            listener.on_event(ev)
+        self._pending.append(_GAP_MARK)
 
     def _emit(self, event: DeviceEvent) -> None:
         for listener in self.listeners:
@@ -380,6 +543,9 @@ class AcquisitionThread:
                 if event.kind != ERROR_KIND:
                     raise
                 log.warning("a listener failed on the error event", exc_info=True)
+        if self._gap is not None and len(self._pending) > MAX_HELD_EVENTS and event.kind != ERROR_KIND:
+            self._gap.events_not_queued += 1  # the listeners have it; memory stays bounded
+            return
         self._pending.append(event)
 
     def _flush(self, wait_s: float | None) -> None:
@@ -391,14 +557,18 @@ class AcquisitionThread:
         while self._pending:
             head = self._pending[0]
             run = 1
-            if isinstance(head, SampleBatch):
+            if head is _GAP_MARK:
+                assert self._gap is not None
+                item: Any = self._gap.event()
+            elif isinstance(head, SampleBatch):
                 while run < len(self._pending) and isinstance(self._pending[run], SampleBatch):
                     run += 1
-                item: SampleBatch | DeviceEvent = SampleBatch.concat(self._pending[:run])  # type: ignore[arg-type]
+                item = SampleBatch.concat(self._pending[:run])
             else:
                 item = head
             try:
-                if self.max_queue_wait_s > 0:
+                # an overrunning thread never waits: the device must be read on time
+                if self.max_queue_wait_s > 0 and not self.overrun:
                     self.out_queue.put(item, timeout=self.max_queue_wait_s)
                 else:
                     self.out_queue.put_nowait(item)
@@ -411,6 +581,8 @@ class AcquisitionThread:
                     continue
                 return
             del self._pending[:run]
+            if head is _GAP_MARK:
+                self._gap = None  # queued: from here on samples are queued again
             if self._full and not self._pending:
                 self._full = False
 
@@ -420,11 +592,13 @@ class AcquisitionThread:
         if self._full:
             return
         self._full = True
+        if self.overrun:
+            return  # the next batch starts an overrun, which says so
         self.queue_full += 1
         ev = DeviceEvent(
             "queue_full",
-            f"queue full ({self.out_queue.maxsize} items): holding "
-            f"{held} sample(s) until the consumer catches up",
+            f"queue full: the source is not read until the mapping side makes room "
+            f"({held} sample(s) waiting)",
             data={"held_samples": held, "episodes": self.queue_full},
         )
         log.warning("%s", ev.message)

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from devices.acquisition import ERROR_KIND, AcquisitionThread
+from devices.acquisition import ERROR_KIND, OVERRUN_KIND, AcquisitionThread, SampleQueue
 from devices.errors import LinkError, ProtocolError
 from devices.io.csv import load_samples
 from devices.io.recorder import SessionRecorder
@@ -138,25 +138,53 @@ def test_replay_through_the_thread_keeps_every_sample_in_order(tmp_path: Path) -
     assert acq.done.is_set()
 
 
-def test_queue_full_is_counted_reported_and_loses_nothing() -> None:
-    _st, factory = counting(2000)
+def test_queue_full_waits_reports_and_loses_nothing() -> None:
+    """The wait policy: a stalled consumer stops the reading (bounded), not the data."""
+    st, factory = counting(2000)
     q: queue.Queue[Any] = queue.Queue(maxsize=3)
     col = Collector()
     acq = AcquisitionThread(factory, q, listeners=[col], max_queue_wait_s=0.0).start()
-    # the consumer stalls: the listener (recorder) still gets everything, at once
     deadline = time.monotonic() + 10
-    while sum(len(b) for b in col.batches) < 2000:
-        assert time.monotonic() < deadline, "listener did not see every sample"
+    while not q.full():
+        assert time.monotonic() < deadline, "the queue never filled"
         time.sleep(0.005)
-    assert acq.queue_full >= 1
+    assert not acq.done.wait(0.2)  # stalled consumer: the thread waits instead of reading on
+    assert st["next"] <= 7 * 5 and acq.queue_full == 1
     items = drain_until_end(q)
     acq.stop()
     got = samples_of(items)
     np.testing.assert_array_equal(got.t_s, np.arange(2000.0))  # all, once, in order
+    assert sum(len(b) for b in col.batches) == 2000
     full = [i for i in items if isinstance(i, DeviceEvent) and i.kind == "queue_full"]
-    assert full and "holding" in full[0].message
+    assert full and "not read" in full[0].message
     assert any(e.kind == "queue_full" for e in col.events)
-    assert acq.held_max > 0 and acq.undelivered() == []
+    assert 0 < acq.held_max <= 7 and acq.undelivered() == []
+
+
+def test_overrun_feeds_the_listeners_and_names_what_was_not_queued() -> None:
+    """The overrun policy: the listener (recorder) gets every sample at once while the consumer is
+    stalled; the queue holds what fitted plus overrun events naming the rest, in order."""
+    _st, factory = counting(2000)
+    q = SampleQueue(20)
+    col = Collector()
+    acq = AcquisitionThread(factory, q, listeners=[col], overrun=True).start()
+    deadline = time.monotonic() + 10
+    while sum(len(b) for b in col.batches) < 2000:
+        assert time.monotonic() < deadline, "listener did not see every sample"
+        time.sleep(0.005)
+    items = drain_until_end(q)
+    acq.stop()
+    assert any(e.kind == OVERRUN_KIND and e.data["phase"] == "start" for e in col.events)
+    seen: list[np.ndarray] = []
+    for item in items:
+        if isinstance(item, SampleBatch):
+            seen.append(item.t_s)
+        elif item.kind == OVERRUN_KIND:
+            a, n = item.data["first_sample"], item.data["samples"]
+            seen.append(np.arange(a, a + n, dtype=float))  # sample k has t_s = k here
+    np.testing.assert_array_equal(np.concatenate(seen), np.arange(2000.0))
+    assert acq.overruns >= 1 and acq.overrun_samples >= 2000 - 20 - 7
+    assert q.held_max <= 20 + 7 and acq.held_max <= 7
 
 
 def test_exception_in_the_worker_reaches_the_consumer() -> None:

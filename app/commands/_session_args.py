@@ -178,9 +178,10 @@ def format_summary(
     lines = [
         f"graspmap {name}: session ended ({res.ended_by or 'end'}) after {res.sensor_s:.1f} s device "
         f"time, {res.wall_s:.1f} s wall",
-        f"  samples received: {counts.received} ({counts.fingers} from fingers)",
+        f"  samples: {counts.received} received, {counts.fingers} from fingers",
         f"  mapping loop: at most {1000 * res.lag_s_max:.0f} ms behind the newest sample, longest "
-        f"update {1000 * res.update_s_max:.0f} ms",
+        f"update {1000 * res.update_s_max:.0f} ms"
+        + (f"; fell behind, {res.caught_up} samples caught up from the recording" if res.caught_up else ""),
     ]
     lines += [f"  {line}" for line in session.mapper.summary_lines()]
     if res.identity:
@@ -223,7 +224,7 @@ def run_session(
     """
     from app.engine import IntervalMapper
     from app.maps import make_backend
-    from devices.io.recorder import SessionRecorder
+    from devices.io.recorder import CatchUp, SessionRecorder
 
     check_session_args(args)
     # a directory this command makes is removed again if the session cannot start
@@ -247,6 +248,7 @@ def run_session(
             IntervalMapper(cfg, backend),
             RerunStreamer(cfg, output.rec),
             listeners=() if recorder is None else (recorder,),
+            catch_up=None if recorder is None else CatchUp(recorder),
             seconds=seconds if seconds is not None else args.seconds,
             max_wall_s=max_wall_s,
             export=args.export,

@@ -12,7 +12,7 @@ import logging
 import math
 import mmap
 import os
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -506,3 +506,62 @@ def _line_text(data: np.ndarray, body_start: int, lineno: int) -> str:
     start = 0 if lineno == 1 else int(nl[lineno - 2]) + 1
     end = int(nl[lineno - 1]) if lineno - 1 < nl.size else len(data)
     return bytes(data[start:end]).decode("utf-8", errors="replace").rstrip("\r")
+
+
+def read_rows(
+    path: str | Path, byte_offset: int, rows: int, columns: Sequence[str], chunk_rows: int
+) -> Iterator[SampleBatch]:
+    """`rows` data rows of a recorder-written samples CSV, from `byte_offset` (where a row starts),
+    as SampleBatches of at most `chunk_rows` rows: the samples exactly as they were written.
+
+    columns: the file's header (`columns_for`); only a chunk is in memory at a time. Raises
+    RecordingError if the file ends early. Used to catch up after an overrun, while the recorder
+    is still appending (every row it counted is already handed to the OS).
+    """
+    types = {
+        c: (pa.float64() if c in _FLOAT_COLUMNS else (pa.uint8() if c == "flags" else pa.int64()))
+        for c in columns
+    }
+    read_opts = pacsv.ReadOptions(column_names=list(columns), use_threads=False)
+    convert = pacsv.ConvertOptions(column_types=types, null_values=[], strings_can_be_null=False)
+    left = int(rows)
+    try:
+        f = open(path, "rb")  # noqa: SIM115 - closed below, also when the consumer stops early
+    except OSError as err:
+        raise RecordingError(f"cannot read {path}: {err}") from err
+    try:
+        f.seek(int(byte_offset))
+        while left > 0:
+            lines = list(itertools.islice(f, min(chunk_rows, left)))
+            if not lines or not lines[-1].endswith(b"\n"):
+                raise RecordingError(
+                    f"{path} ends {left} row(s) early, expected {rows} from byte {byte_offset}"
+                )
+            left -= len(lines)
+            table = pacsv.read_csv(
+                pa.BufferReader(b"".join(lines)), read_options=read_opts, convert_options=convert
+            )
+            yield _batch_of_table(table, columns)
+    finally:
+        f.close()
+
+
+def _batch_of_table(table: pa.Table, columns: Sequence[str]) -> SampleBatch:
+    def col(name: str) -> np.ndarray:
+        return table.column(name).to_numpy()
+
+    def stack(names: Sequence[str]) -> np.ndarray | None:
+        return np.column_stack([col(c) for c in names]) if names[0] in columns else None
+
+    xyz = stack(("x_cm", "y_cm", "z_cm"))
+    assert xyz is not None
+    ints = {c: col(c) for c in INT_COLUMNS if c in columns}
+    return SampleBatch.from_arrays(
+        col("time_s"),
+        col("sensor"),
+        xyz,
+        quat_wxyz=stack(QUAT_COLUMNS),
+        euler_deg=stack(EULER_COLUMNS),
+        host_t_s=np.full(table.num_rows, np.nan),
+        **ints,
+    )

@@ -12,13 +12,13 @@ import os
 import threading
 import time
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from types import TracebackType
 from typing import Any
 
 from devices.errors import RecordingError
-from devices.io.csv import EULER_COLUMNS, QUAT_COLUMNS, columns_for, format_rows
+from devices.io.csv import EULER_COLUMNS, QUAT_COLUMNS, columns_for, format_rows, read_rows
 from devices.io.session import (
     EVENTS_NAME,
     FORMAT_VERSION,
@@ -85,6 +85,7 @@ class SessionRecorder(Listener):
         self.fsync_interval_s = float(fsync_interval_s)
         self.start_time = _dt.datetime.now().astimezone()
         self.rows = 0
+        self.samples_bytes = 0  # size of samples.csv written so far (header included)
         self.batches = 0
         self.raw_bytes = 0
         self.events = 0
@@ -125,7 +126,9 @@ class SessionRecorder(Listener):
                     "missing values are written as nan, extra ones are not recorded",
                     cols,
                 )
-            self._write(self._samples, format_rows(batch, cols))
+            text = format_rows(batch, cols)
+            self._write(self._samples, text)
+            self.samples_bytes += len(text)  # ASCII: one byte per character
             self.rows += len(batch)
             self.batches += 1
             self._maybe_fsync()
@@ -181,6 +184,11 @@ class SessionRecorder(Listener):
         """The session is over: `close`."""
         self.close()
 
+    def mark(self) -> tuple[int, int, list[str] | None]:
+        """(rows, bytes of samples.csv, its columns) so far: where the next sample will be written."""
+        with self._lock:
+            return self.rows, self.samples_bytes, None if self._columns is None else list(self._columns)
+
     def close(self) -> None:
         """Flush, fsync and close every file; rewrite session.toml with the end time and counts."""
         with self._lock:
@@ -212,7 +220,9 @@ class SessionRecorder(Listener):
 
     def _start_samples(self, batch: SampleBatch | None) -> None:
         self._columns = columns_for(batch, self.decoder_info)
-        self._write(self._samples, ",".join(self._columns) + "\n")
+        header = ",".join(self._columns) + "\n"
+        self._write(self._samples, header)
+        self.samples_bytes += len(header)
 
     def _write(self, f: Any, data: str | bytes) -> None:
         try:
@@ -249,3 +259,58 @@ class SessionRecorder(Listener):
             session["events"] = dict(sorted(self.event_counts.items()))
         session["decoder"] = self.decoder_info
         write_session_toml(self.directory, self.config_toml, session)
+
+
+#: Rows read back at a time when catching up after an overrun (bounds the memory it takes).
+CATCH_UP_ROWS = 4096
+
+
+class CatchUp(Listener):
+    """Where the mapping side catches up after an overrun: the samples it missed, read back from
+    the session's samples.csv in chunks of `chunk_rows` (so memory stays bounded however long the
+    stall was).
+
+    A listener placed after the recorder: the acquisition thread's `overrun` event (phase "start")
+    comes before the first sample that is not queued, so the recorder's position then is where
+    those samples start in the file. The consumer calls `read(first_sample, samples)` when the
+    overrun event (phase "end") reaches it.
+    """
+
+    def __init__(self, recorder: SessionRecorder, chunk_rows: int = CATCH_UP_ROWS) -> None:
+        self.recorder = recorder
+        self.chunk_rows = int(chunk_rows)
+        self._marks: dict[int, tuple[int, list[str] | None]] = {}  # first_sample -> (byte, columns)
+        self._lock = threading.Lock()
+
+    def on_event(self, event: DeviceEvent) -> None:
+        """Remember where an overrun starts in samples.csv."""
+        if event.kind != "overrun" or event.data.get("phase") != "start":
+            return
+        first = int(event.data["first_sample"])
+        rows, offset, columns = self.recorder.mark()
+        if rows != first:
+            log.warning("overrun at sample %d but the recording holds %d rows: cannot catch up", first, rows)
+            return
+        with self._lock:
+            self._marks[first] = (offset, columns)
+
+    def read(self, first_sample: int, samples: int) -> Iterator[SampleBatch]:
+        """The `samples` recorded samples from number `first_sample`, in order, in chunks.
+
+        Raises RecordingError when that stretch was not marked (the overrun started before this
+        listener saw it) or the file is short."""
+        with self._lock:
+            mark = self._marks.pop(int(first_sample), None)
+        if mark is None or samples <= 0:
+            if samples > 0:
+                raise RecordingError(
+                    f"no recorded position for sample {first_sample}, expected an overrun start event"
+                )
+            return iter(())
+        offset, columns = mark
+        if columns is None:  # the overrun began with the first batch: the rows follow the header
+            columns = self.recorder.mark()[2]
+            if columns is None:
+                raise RecordingError(f"{self.recorder.directory / SAMPLES_NAME} has no header yet")
+            offset = len(",".join(columns)) + 1
+        return read_rows(self.recorder.directory / SAMPLES_NAME, offset, samples, columns, self.chunk_rows)
