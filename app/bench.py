@@ -214,7 +214,7 @@ def bench_load(
 
 def time_load(rows: int, repeat: int = 1) -> dict[str, Any]:
     """`load_samples` on a recorder-format CSV of `rows` rows (10 columns, exact repr floats), best
-    of `repeat`, against issue 2's target of 2.6 million rows per second (ratio <= 1 meets it)."""
+    of `repeat`, against the target of 2.6 million rows per second (ratio <= 1 meets it)."""
     res = bench_load(rows, repeat=repeat)
     row = _row(
         "load_samples, recorder CSV",
@@ -346,7 +346,7 @@ def time_end_to_end(n: int, repeat: int = 1) -> dict[str, Any]:
         csv = Path(tmp) / "samples.csv"
         write_samples_csv(csv, n)
         # --no-shape: the same job as the OctoMap script (read, insert, summary); the full command
-        # adds the superquadric fit of issue 6, timed too
+        # adds the superquadric fit, timed too
         ours = _time_process(
             [sys.executable, "-m", "app", "map", str(csv), "--no-progress", "--no-shape"], repeat
         )

@@ -41,13 +41,7 @@ def build_parser(only: Sequence[str] | None = None) -> argparse.ArgumentParser:
     for name in COMMANDS:
         if only is not None and name not in only:
             continue
-        try:
-            module = importlib.import_module(f"app.commands.{name}")
-        except ModuleNotFoundError as err:
-            if err.name == f"app.commands.{name}":
-                continue  # not built yet
-            raise
-        module.add_parser(sub)
+        importlib.import_module(f"app.commands.{name}").add_parser(sub)
     return parser
 
 

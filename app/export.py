@@ -1,5 +1,6 @@
-"""The map export (`.npz`, the layout of issue 2) and the short text summary, shared by `graspmap map`
-and the live/replay sessions. Files are written to a temporary name and renamed: never half-written.
+"""The map export (`.npz`, the layout listed in docs/mapping.md) and the short text summary, shared
+by `graspmap map` and the live/replay sessions. Files are written to a temporary name and renamed:
+never half-written.
 """
 
 from __future__ import annotations
@@ -78,8 +79,8 @@ def export_arrays(
     shape: ShapeReport | Literal[False] | None = None,
     workspace: Workspace | None = None,
 ) -> dict[str, np.ndarray]:
-    """The issue-2 npz arrays of `pmap` (centroid in the workspace frame, NaN when none occupied),
-    with the measured size and shape of issue 6 (`mapping.shape.measure`, computed when `shape` is
+    """The npz arrays of `pmap` (centroid in the workspace frame, NaN when none occupied),
+    with the measured size and shape (`mapping.shape.measure`, computed when `shape` is
     None; left out when it is False), and the workspace pose used: `tracker_from_workspace` (4, 4),
     `workspace_placed_by` ("origin" or "table") and, on a table, `table_normal` / `table_point_cm`.
     `workspace` None: the grid's own origin is the tracker position of its minimum corner.

@@ -9,10 +9,10 @@ the recording keeps the coil position p, so another calibration can re-map it.
 Samples enter the map in workspace coordinates (`Prepared.map_ws_cm`, `cfg.workspace()`): axis-aligned
 at `origin_cm`, or standing on the table found by `graspmap calibrate workspace`.
 
-Object frame (issue 5): with a reference station rigidly fixed to the object, each fingertip sample p
-measured at time t is mapped to `world_from_ref0 · inverse(world_from_ref_t) · p`, the point of the
+Object frame: with a reference station rigidly fixed to the object, each fingertip sample p
+measured at time t is mapped to `tracker_from_ref0 · inverse(tracker_from_ref_t) · p`, the point of the
 object it touched as the object stood at session start; a moving exploration then maps where a fixed
-one would. `world_from_ref_t` is the reference sample of the same frame count, else the nearest in time.
+one would. `tracker_from_ref_t` is the reference sample of the same frame count, else the nearest in time.
 """
 
 from __future__ import annotations
@@ -28,10 +28,10 @@ from devices.samples import SampleBatch
 from mapping.pivot import contact_points
 from mapping.transforms import (
     Pose,
-    object_from_world,
+    object_from_tracker,
     rotation_from_euler_deg,
     rotation_from_quat_wxyz,
-    world_from_object,
+    tracker_from_object,
 )
 
 log = logging.getLogger(__name__)
@@ -68,7 +68,7 @@ class Prepared:
         item), "no_orientation" (a station with a tip offset sent no usable orientation),
         "no_reference" (no reference pose yet), "stale_reference" (nearest reference sample more
         than REFERENCE_MAX_GAP_S away).
-    object_pose: world_from_object of each usable reference sample of this batch (a stack of R
+    object_pose: tracker_from_object of each usable reference sample of this batch (a stack of R
         poses mapping object-frame cm to tracker cm at that time; identity at session start), or None
         without a reference station or sample, or while the start pose is being measured. For the
         streamer: `log_object_pose(object_pose_t_s, object_pose.translation_cm,
@@ -122,7 +122,7 @@ class SamplePreprocessor:
         #: where the grid stands: samples enter the map in this frame
         self.workspace = cfg.workspace()
         #: tracker_from_ref at session start (the object frame), None until measured
-        self.world_from_ref0: Pose | None = None
+        self.tracker_from_ref0: Pose | None = None
         # recent usable reference samples: time, frame count, rotation, position
         self._ref_t = np.empty(0)
         self._ref_f = np.empty(0, dtype=np.int64)
@@ -178,8 +178,8 @@ class SamplePreprocessor:
             if len(batch):
                 self._advance_clock(batch.t_s)
             ref_t, ref_pose = self._take_reference(reference)
-            if ref_pose is not None and self.world_from_ref0 is not None:
-                object_pose = world_from_object(self.world_from_ref0, ref_pose)
+            if ref_pose is not None and self.tracker_from_ref0 is not None:
+                object_pose = tracker_from_object(self.tracker_from_ref0, ref_pose)
                 pose_t = ref_t
             mapped, xyz = self._release(mapped, dropped, final=False)
         # 5. the workspace frame: the grid is axis-aligned there (on a tilted table too)
@@ -239,7 +239,7 @@ class SamplePreprocessor:
         dropped: dict[str, int] = {}
         mapped, xyz = empty, np.empty((0, 3))
         if self.cfg.reference_station is not None:
-            if self.world_from_ref0 is None and self._start_q:
+            if self.tracker_from_ref0 is None and self._start_q:
                 self._finish_start_pose()
             mapped, xyz = self._release(empty, dropped, final=True)
         return Prepared(
@@ -294,7 +294,7 @@ class SamplePreprocessor:
         self._ref_f = np.concatenate([self._ref_f, ref.frame])
         self._ref_r = np.concatenate([self._ref_r, pose.rotation])
         self._ref_p = np.concatenate([self._ref_p, pose.translation_cm])
-        if self.world_from_ref0 is None:
+        if self.tracker_from_ref0 is None:
             if self._start_t is None:
                 self._start_t = float(ref.t_s[0])
             in_window = ref.t_s <= self._start_t + START_POSE_WINDOW_S
@@ -305,11 +305,11 @@ class SamplePreprocessor:
         return ref.t_s, pose
 
     def _finish_start_pose(self) -> None:
-        """world_from_ref0: the mean of the start window's reference poses."""
+        """tracker_from_ref0: the mean of the start window's reference poses."""
         q = np.asarray(self._start_q)
         q = q * np.where(q @ q[0] < 0, -1.0, 1.0)[:, None]  # q and -q are one rotation
         mean_q = q.mean(axis=0)
-        self.world_from_ref0 = Pose.from_quat_wxyz(
+        self.tracker_from_ref0 = Pose.from_quat_wxyz(
             mean_q / np.linalg.norm(mean_q), np.asarray(self._start_p).mean(axis=0)
         )
         self._start_q, self._start_p = [], []
@@ -323,7 +323,7 @@ class SamplePreprocessor:
         if len(pending) == 0:
             return pending, np.empty((0, 3))
         newest = max(self._newest_t, float(pending.t_s.max()))
-        if self.world_from_ref0 is None:
+        if self.tracker_from_ref0 is None:
             # the start pose is not measured yet: wait for it, a little
             young = ~np.full(len(pending), final) & (
                 newest - pending.t_s <= START_POSE_WINDOW_S + REFERENCE_MAX_GAP_S
@@ -354,7 +354,7 @@ class SamplePreprocessor:
         )
         tracker_from_ref = Pose(self._ref_r[pick[ok]], self._ref_p[pick[ok]])
         out = pending.select(ok)
-        xyz = object_from_world(self.world_from_ref0, tracker_from_ref).apply(out.xyz_cm).reshape(-1, 3)
+        xyz = object_from_tracker(self.tracker_from_ref0, tracker_from_ref).apply(out.xyz_cm).reshape(-1, 3)
         # forget reference samples no waiting or future finger sample can need (keep the last one)
         old = self._ref_t < newest - _HORIZON_S
         old[-1] = False

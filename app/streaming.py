@@ -1,4 +1,4 @@
-"""Everything graspmap sends to Rerun: the entity paths of issue 4, their timelines and the blueprint.
+"""Everything graspmap sends to Rerun: the entity paths, their timelines and the blueprint.
 
 All Rerun calls of the project live here; the pipeline hands plain numpy arrays to `RerunStreamer`.
 """
@@ -522,7 +522,7 @@ class RerunStreamer:
     def log_source_map(
         self, name: str, t_s: float, update: int, occupied_ws_cm: np.ndarray, probability: np.ndarray
     ) -> None:
-        """A per-source local map (issue 5 fusion) under `world/map/sources/<name>`.
+        """A per-source local map (fusion) under `world/map/sources/<name>`.
 
         occupied_ws_cm: (M, 3) cell centres, workspace frame, cm; probability: (M,).
         """
@@ -556,7 +556,7 @@ class RerunStreamer:
         return np.array([170.0, 170.0, 170.0])
 
     def log_object_pose(self, t_s: np.ndarray, translation_cm: np.ndarray, quat_wxyz: np.ndarray) -> None:
-        """Poses of a moving object (issue 5) as `world/object_pose` Transform3D columns.
+        """Poses of a moving object as `world/object_pose` Transform3D columns.
 
         t_s: (N,) device time; translation_cm: (N, 3) tracker frame; quat_wxyz: (N, 4) scalar first
         (converted here to Rerun's x, y, z, w).
@@ -579,7 +579,7 @@ class RerunStreamer:
     def log_shape(
         self, report: ShapeReport, centroid_ws_cm: np.ndarray, t_s: float, update: int, *, final: bool = False
     ) -> None:
-        """The measured shape (issue 6): `object/fit` (superquadric Mesh3D, object frame) and its
+        """The measured shape: `object/fit` (superquadric Mesh3D, object frame) and its
         numbers as `object/fit/summary` (TextDocument); at the final update also as `log` lines.
 
         report: `mapping.shape.measure` of the map (workspace frame); centroid_ws_cm: (3,) the map's
@@ -687,7 +687,7 @@ def make_blueprint(
                         contents=["$origin/**", f"- /{SOURCES}/**"],
                         overrides=overrides,
                     ),  # type: ignore[arg-type]
-                    # issue 5: each source's local map (fingers, vision) beside the fused one
+                    # each source's local map (fingers, vision) beside the fused one
                     rrb.Spatial3DView(
                         name="sources (local maps)",
                         origin=f"/{WORLD}",

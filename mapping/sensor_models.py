@@ -1,6 +1,6 @@
 """Sensor models: how one fingertip sample turns into log-odds evidence for the cells around it.
 
-`paper` is the seed's eq. 5 exactly (the default); `decay` and `hit` are alternatives (issue 6).
+`paper` is the seed's eq. 5 exactly (the default); `decay` and `hit` are alternatives.
 """
 
 from __future__ import annotations

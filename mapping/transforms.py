@@ -284,7 +284,7 @@ class Pose:
     """A rigid transform `<to>_from_<from>`: p_to = rotation @ p_from + translation_cm.
 
     rotation: (3, 3) or (N, 3, 3); translation_cm: (3,) or (N, 3), cm. A stack of N poses applies
-    pose i to point i. Name variables after the frames: `world_from_object`, `tracker_from_ref`.
+    pose i to point i. Name variables after the frames: `tracker_from_object`, `tracker_from_ref`.
     """
 
     rotation: np.ndarray
@@ -387,20 +387,20 @@ class Pose:
         return quat_wxyz_from_rotation(self.rotation)
 
 
-def world_from_object(world_from_ref0: Pose, world_from_ref_t: Pose) -> Pose:
-    """Where the object is now relative to where it started: `world_from_ref_t @ inverse(world_from_ref0)`.
+def tracker_from_object(tracker_from_ref0: Pose, tracker_from_ref_t: Pose) -> Pose:
+    """Where the object is now relative to where it started: `tracker_from_ref_t @ inv(tracker_from_ref0)`.
 
     With a reference sensor rigidly fixed to the object, this maps a point given in the object frame
     (the object's pose at session start, expressed in tracker coordinates) to tracker coordinates at t.
     Identity at session start. Either argument may be a stack.
     """
-    return world_from_ref_t @ world_from_ref0.inverse()
+    return tracker_from_ref_t @ tracker_from_ref0.inverse()
 
 
-def object_from_world(world_from_ref0: Pose, world_from_ref_t: Pose) -> Pose:
-    """The inverse of `world_from_object`: `world_from_ref0 @ inverse(world_from_ref_t)`.
+def object_from_tracker(tracker_from_ref0: Pose, tracker_from_ref_t: Pose) -> Pose:
+    """The inverse of `tracker_from_object`: `tracker_from_ref0 @ inverse(tracker_from_ref_t)`.
 
     Applied to a fingertip position measured at t, it gives the position the same point of the object
     had at session start, so a moving exploration maps where a fixed one would.
     """
-    return world_from_ref0 @ world_from_ref_t.inverse()
+    return tracker_from_ref0 @ tracker_from_ref_t.inverse()

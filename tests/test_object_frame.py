@@ -47,7 +47,7 @@ def simulated_session(
 ) -> tuple[SampleBatch, Pose]:
     """Polled cycles of stations 1-3 (fingers) then 4 (reference), frame counts, quaternions.
 
-    Returns the batch and the true world_from_object (a stack, one pose per cycle).
+    Returns the batch and the true tracker_from_object (a stack, one pose per cycle).
     """
     t, st, xyz = hand.sample(obj, duration_s, rate_hz, seed=seed, moving=moving)
     ex = hand.exploration(obj, seed=seed)
@@ -157,12 +157,12 @@ def test_start_pose_is_the_mean_of_the_first_reference_samples() -> None:
     batch, _ = simulated_session(True, seed=8, duration_s=2.0, rate_hz=240.0)
     pre = SamplePreprocessor(CFG)
     pre.process(batch)
-    assert pre.world_from_ref0 is not None
+    assert pre.tracker_from_ref0 is not None
     ex = hand.exploration("bottle", seed=8)
     true_ref0 = Pose.from_euler_deg(MOUNT_EULER_DEG, ex.obj.base_centre_cm + MOUNT_OFFSET_CM)
-    err_cm = np.linalg.norm(pre.world_from_ref0.translation_cm - true_ref0.translation_cm)
+    err_cm = np.linalg.norm(pre.tracker_from_ref0.translation_cm - true_ref0.translation_cm)
     single_cm = np.linalg.norm(batch.xyz_cm[batch.station == REF][0] - true_ref0.translation_cm)
-    err_deg = rotation_angle_deg(pre.world_from_ref0.rotation.T @ true_ref0.rotation)
+    err_deg = rotation_angle_deg(pre.tracker_from_ref0.rotation.T @ true_ref0.rotation)
     print(f"start pose error: {err_cm:.3f} cm, {err_deg:.3f} deg (first sample alone: {single_cm:.3f} cm)")
     # 49 samples in the 0.2 s window at 240 Hz: the 0.2 cm noise per axis averages to 0.03 cm
     assert err_cm < 0.12 and err_deg < 0.1

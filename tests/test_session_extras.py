@@ -134,7 +134,7 @@ def test_object_pose_is_streamed_in_rerun_order_and_moves(moving) -> None:
     cycles = np.unique(batch.t_s)
     # one pose per polled cycle (15 Hz < POSE_STREAM_HZ), except the start window's few
     assert POSE_STREAM_HZ > 15.0 and len(t_s) >= len(cycles) - 5
-    # world_from_object = truth (the object's pose since the start), through the x,y,z,w reorder
+    # tracker_from_object = truth (the object's pose since the start), through the x,y,z,w reorder
     idx = np.searchsorted(cycles, t_s - 1e-6)  # the cycle at each pose (ns-rounded times)
     r_got = rotation_from_quat_wxyz(quat_wxyz_from_xyzw(q_xyzw))
     err = np.einsum("nji,njk->nik", r_got, wfo.rotation[idx])

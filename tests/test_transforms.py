@@ -17,7 +17,7 @@ from mapping.transforms import (
     euler_deg_from_quat_wxyz,
     euler_deg_from_rotation,
     normalize_quat_wxyz,
-    object_from_world,
+    object_from_tracker,
     quat_wxyz_from_euler_deg,
     quat_wxyz_from_rotation,
     quat_wxyz_from_xyzw,
@@ -26,7 +26,7 @@ from mapping.transforms import (
     rotation_angle_deg,
     rotation_from_euler_deg,
     rotation_from_quat_wxyz,
-    world_from_object,
+    tracker_from_object,
 )
 
 X, Y, Z = np.eye(3)
@@ -240,10 +240,10 @@ def test_object_frame_undoes_the_object_motion() -> None:
     ref0 = Pose.from_euler_deg([5.0, 2.0, -3.0], [30.0, 0.0, -10.0])
     motion = Pose.from_euler_deg([30.0, 0, 0], [2.0, -1.0, 0.0])
     ref_t = motion @ ref0
-    np.testing.assert_allclose(world_from_object(ref0, ref_t).matrix(), motion.matrix(), atol=1e-12)
+    np.testing.assert_allclose(tracker_from_object(ref0, ref_t).matrix(), motion.matrix(), atol=1e-12)
     p0 = np.array([[31.0, 4.0, -12.0]])  # a point of the object at session start
     p_t = motion.apply(p0)  # where that point is at t
-    np.testing.assert_allclose(object_from_world(ref0, ref_t).apply(p_t), p0, atol=1e-12)
+    np.testing.assert_allclose(object_from_tracker(ref0, ref_t).apply(p_t), p0, atol=1e-12)
 
 
 def test_host_and_virtual_liberty_agree_on_the_conventions() -> None:

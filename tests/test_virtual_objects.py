@@ -185,7 +185,7 @@ def test_moving_object_keeps_the_object_frame_paths() -> None:
     world_f = fixed.truth_at(t)
     world_m = moving.truth_at(t)
     for st in (1, 2, 3):
-        back = np.einsum("nji,nj->ni", r, world_m[st][0] - tr)  # object_from_world
+        back = np.einsum("nji,nj->ni", r, world_m[st][0] - tr)  # object_from_tracker
         np.testing.assert_allclose(back, world_f[st][0], atol=1e-9)
     # the motion is real: tens of degrees of turn and centimetres of slide, smoothly
     yaw = np.degrees(np.arctan2(r[:, 1, 0], r[:, 0, 0]))

@@ -16,7 +16,7 @@ log = logging.getLogger(__name__)
 
 #: The driver's fastest polling rate (wall-clock polls per second).
 MAX_POLL_HZ = 240.0
-#: The reference station `--moving` configures when the config names none (issue 5).
+#: The reference station `--moving` configures when the config names none.
 DEMO_REFERENCE_STATION = 4
 
 

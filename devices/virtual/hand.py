@@ -119,12 +119,12 @@ def _min_jerk(tau: np.ndarray) -> np.ndarray:
     return t**3 * (10.0 - 15.0 * t + 6.0 * t * t)
 
 
-# --- the object's motion (issue 5)
+# --- the object's motion
 @dataclass(frozen=True)
 class ObjectMotion:
     """Smooth turning, tilting and sliding of the object, identity until `start_s`.
 
-    `pose_at(t_s)` is world_from_object: p_world = R p_object + t, with the object frame the
+    `pose_at(t_s)` is tracker_from_object: p_tracker = R p_object + t, with the object frame the
     tracker frame of the object at rest. It turns about its vertical axis through `pivot_cm`
     (tens of degrees), tilts a few degrees about a horizontal axis, lifts so the base stays on the
     table, and slides a few centimetres.
@@ -159,7 +159,7 @@ class ObjectMotion:
         )
 
     def pose_at(self, t_s: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
-        """world_from_object at session times `t_s`: R (..., 3, 3), t (..., 3) cm."""
+        """tracker_from_object at session times `t_s`: R (..., 3, 3), t (..., 3) cm."""
         t = np.asarray(t_s, dtype=np.float64)
         u = t - self.start_s
         g = _min_jerk(u / self.ramp_s) * (u > 0)
