@@ -12,8 +12,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from mapping.errors import MappingError
@@ -539,9 +537,7 @@ def cluster_cells(
     if not core.any() or pairs.size == 0:
         return np.ones(n, dtype=bool)
     cc = pairs[core[pairs[:, 0]] & core[pairs[:, 1]]]
-    graph = coo_matrix((np.ones(len(cc)), (cc[:, 0], cc[:, 1])), shape=(n, n))
-    _, labels = connected_components(graph, directed=False)
-    labels = np.where(core, labels, -1)
+    labels = np.where(core, connected_labels(n, cc), -1)
     # border cells: non-core cells with a core neighbour and at least two neighbours in all
     deg = np.bincount(pairs.reshape(-1), minlength=n)
     for a_col, b_col in ((0, 1), (1, 0)):
@@ -554,6 +550,25 @@ def cluster_cells(
     evidence = np.bincount(labels[valid], weights=w[valid])
     keep_labels = np.flatnonzero(evidence >= keep_fraction * evidence.max())
     return np.isin(labels, keep_labels) & valid
+
+
+def connected_labels(n: int, pairs: np.ndarray) -> np.ndarray:
+    """(n,) component labels 0..K-1 of the graph of `n` nodes and (P, 2) edges, numbered in the
+    order of each component's lowest node (minimum-label propagation with pointer jumping; a
+    sparse-matrix graph costs more to build than this takes on a few thousand cells)."""
+    labels = np.arange(n)
+    if pairs.size:
+        a, b = pairs[:, 0], pairs[:, 1]
+        while True:
+            low = np.minimum(labels[a], labels[b])
+            new = labels.copy()
+            np.minimum.at(new, a, low)
+            np.minimum.at(new, b, low)
+            new = new[new]
+            if np.array_equal(new, labels):
+                break
+            labels = new
+    return np.unique(labels, return_inverse=True)[1].reshape(n)
 
 
 def robust_span(

@@ -395,3 +395,17 @@ def test_window_quantiles_match_a_slice_by_slice_reference() -> None:
                 per_sector.append(vals[int(np.floor(0.75 * (vals.size - 1)))])
         want = np.median(per_sector) if len(per_sector) >= 4 else np.quantile(v[inside], 0.75)
         assert got[s] == pytest.approx(want, abs=1e-12)
+
+
+def test_connected_labels_match_scipy() -> None:
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    from mapping.shape import connected_labels
+
+    rng = np.random.default_rng(6)
+    for n in (1, 5, 300):
+        pairs = rng.integers(0, n, size=(n // 2, 2))
+        graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+        _, want = connected_components(graph, directed=False)
+        assert connected_labels(n, pairs).tolist() == want.tolist()
