@@ -17,6 +17,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def start_demo(out: Path, speed: float, *flags: str) -> subprocess.Popen[str]:
     """`graspmap demo` headless into `out/` (session directory and map.npz), as a child process."""
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    out.mkdir(parents=True, exist_ok=True)  # --export is checked before the session makes anything
     argv = [sys.executable, "-m", "app", "demo", "--seed", "7", "--seconds", "6", "--speed", str(speed)]
     argv += [
         "--headless",
@@ -47,6 +48,6 @@ def test_same_seed_same_samples_and_map_at_two_speeds(tmp_path: Path, flags: tup
     assert samples == (fast / "session" / "samples.csv").read_bytes()
     assert samples.count(b"\n") > 6 * 15 * 3  # every station, the whole 6 s
     with np.load(slow / "map.npz") as a, np.load(fast / "map.npz") as b:
-        assert sorted(a) == sorted(b) and "probability" in a
+        assert sorted(a) == sorted(b) and "evidence_probability" in a
         for key in a:
             np.testing.assert_array_equal(a[key], b[key], err_msg=key)
