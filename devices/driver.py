@@ -158,8 +158,8 @@ class LibertyDriver:
     timeout_s: port timeout and the wait for each query answer.
     settle_s: the wait after the first `P` of the recovery; command_gap_s: the pause after each
     set command (where error replies are collected). stall_s: no record for this long while
-    acquiring (at least two record periods) is a stall: a `stalled` event, then a poll or a `C` to
-    restart the output; twice as long is a lost link (`LinkError`, so the acquisition thread
+    acquiring (at least two record periods) is a stall: a `stalled` event (and a `C` to restart
+    continuous output; polling goes on); twice as long is a lost link (`LinkError`, so the acquisition thread
     reconnects). give_up_s: how long the acquisition thread waits for a record, across
     reconnections, before it ends the session (read by `devices.acquisition`; None = never).
     """
@@ -735,7 +735,8 @@ class LibertyDriver:
             self._stalled_since = self._last_record_t
             silent = [st for st in self.stations if now - self._last_record_station.get(st, 0.0) >= limit]
             heard = "no byte" if now - self._last_byte_t >= limit else "bytes but no record"
-            action = "sending C to restart continuous output" if self.continuous_hz else "polling again"
+            # polling goes on on its grid (an extra poll would shift a sample-clocked unit's samples)
+            action = "sending C to restart continuous output" if self.continuous_hz else "still polling"
             self._event(
                 "stalled",
                 f"no record from stations {silent} for {quiet:.1f} s ({heard}); last heard: "
@@ -747,9 +748,6 @@ class LibertyDriver:
             )
             if self.continuous_hz:
                 self._write(encode_command("C"))
-            else:
-                self._write(POLL)
-                self._next_poll = now + 1.0 / self.rate_hz
             return
         if quiet >= 2 * limit:
             raise LinkError(
