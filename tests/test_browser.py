@@ -8,8 +8,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import browser_screenshot as shot
 import pytest
+from conftest import stop_process
+
+from tools import browser_screenshot as shot
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
@@ -23,7 +25,7 @@ def test_web_viewer_shows_the_voxels(tmp_path: Path) -> None:
     try:
         png, count, first = shot.wait_for_voxels(url, timeout_s=150.0)
     finally:
-        rc = shot.stop(proc)
+        rc = stop_process(proc)
     (tmp_path / "viewer.png").write_bytes(png)
     assert count >= 300, f"only {count} voxel-coloured pixels in the world view"
     assert first < count  # the page starts empty: the voxels are drawn, not part of the UI

@@ -10,10 +10,11 @@ import socket
 import struct
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 
 import numpy as np
 import pytest
+from conftest import wait_for
 
 from devices.driver import LibertyDriver, link_budget, output_items, url_has_baud
 from devices.errors import ConfigurationError, DeviceError, LinkError
@@ -21,14 +22,6 @@ from devices.samples import SampleBatch
 
 FAST = {"settle_s": 0.05, "command_gap_s": 0.01, "timeout_s": 0.5}
 WHOAMI = "Polhemus LIBERTY 8-station system\r\nFirmware 1.2.3\r\n"
-
-
-def wait_for(cond: Callable[[], bool], timeout_s: float = 3.0, what: str = "condition") -> None:
-    end = time.monotonic() + timeout_s
-    while not cond():
-        if time.monotonic() > end:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.005)
 
 
 class FakeLiberty:

@@ -4,16 +4,14 @@ RrdReader, `live` against `graspmap simulate` over TCP with faults, and live -> 
 
 from __future__ import annotations
 
-import os
 import re
-import signal
 import subprocess
-import sys
 from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import ball_session_csv, free_port, graspmap_argv, headless_env, run_graspmap, stop_process
 from rerun.chunk import RrdReader
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -39,21 +37,6 @@ ISSUE4_PATHS = {
 }
 
 pytestmark = pytest.mark.slow
-
-
-def graspmap(*argv: str, cwd: Path, timeout_s: float = 120.0) -> subprocess.CompletedProcess:
-    """Run `python -m app ARGV` headless (no DISPLAY) and return the finished process."""
-    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
-    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
-    return subprocess.run(
-        [sys.executable, "-m", "app", *argv],
-        cwd=cwd,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=timeout_s,
-        check=False,
-    )
 
 
 def _summary_int(stdout: str, key: str) -> int:
@@ -87,7 +70,7 @@ def _last_row(chunks: list, timeline: str, column: str) -> list:
 
 def test_demo_headless_to_rrd_and_export(tmp_path: Path) -> None:
     rrd, npz = tmp_path / "out.rrd", tmp_path / "map.npz"
-    p = graspmap(
+    p = run_graspmap(
         "demo",
         "--seconds",
         "20",
@@ -145,12 +128,8 @@ def test_demo_headless_to_rrd_and_export(tmp_path: Path) -> None:
 def live_session(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, str]:
     """`graspmap live` for 8 device seconds against `graspmap simulate --faults ...` over TCP."""
     tmp = tmp_path_factory.mktemp("live")
-    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
     sim = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "app",
+        graspmap_argv(
             "simulate",
             "--listen",
             "127.0.0.1:0",
@@ -158,9 +137,9 @@ def live_session(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, 
             "4",
             "--faults",
             "garbage=0.02,gaps=0.02,flags=0.02",
-        ],
+        ),
         cwd=tmp,
-        env=env,
+        env=headless_env(),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -169,7 +148,7 @@ def live_session(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, 
         assert sim.stdout is not None
         url = sim.stdout.readline().strip()
         assert url.startswith("socket://"), sim.stderr.read() if sim.poll() is not None else url
-        p = graspmap(
+        p = run_graspmap(
             "live",
             "--port",
             url,
@@ -188,11 +167,7 @@ def live_session(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, 
             cwd=tmp,
         )
     finally:
-        sim.send_signal(signal.SIGINT)
-        try:
-            sim.wait(10)
-        except subprocess.TimeoutExpired:
-            sim.kill()
+        stop_process(sim, timeout_s=10)
     assert p.returncode == 0, p.stdout + p.stderr
     return tmp, tmp / "session", p.stdout
 
@@ -214,7 +189,7 @@ def test_live_against_simulate_with_faults(live_session: tuple[Path, Path, str])
 
 def test_live_session_replayed_at_max_speed_is_bit_identical(live_session: tuple[Path, Path, str]) -> None:
     tmp, session, _ = live_session
-    p = graspmap(
+    p = run_graspmap(
         "replay",
         str(session),
         "--speed",
@@ -249,25 +224,13 @@ def test_view_without_display_explains_and_serves_with_serve(tmp_path: Path) -> 
     add_sink_args(ap)
     with open_output(ap.parse_args(["--save", str(rrd)]), make_blueprint(ExperimentConfig()), None) as out:
         RerunStreamer(ExperimentConfig(), out.rec).log_static()
-    p = graspmap("view", str(rrd), cwd=tmp_path)
+    p = run_graspmap("view", str(rrd), cwd=tmp_path)
     assert p.returncode == 2 and "--serve" in p.stderr
-    web = _free_port()
-    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    web = free_port()
     proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "app",
-            "view",
-            str(rrd),
-            "--serve",
-            "--grpc-port",
-            "0",
-            "--web-port",
-            str(web),
-        ],
+        graspmap_argv("view", str(rrd), "--serve", "--grpc-port", "0", "--web-port", str(web)),
         cwd=tmp_path,
-        env=env,
+        env=headless_env(),
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         text=True,
@@ -284,35 +247,21 @@ def test_view_without_display_explains_and_serves_with_serve(tmp_path: Path) -> 
                 time.sleep(0.2)  # the viewer process is still starting: poll again
         assert status == 200
     finally:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-
-
-def _free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+        stop_process(proc, timeout_s=10)
 
 
 @pytest.mark.filterwarnings("ignore:RRD file has no footer")  # the CLI's own --save, cut by SIGINT
 def test_connect_streams_to_a_running_server(tmp_path: Path) -> None:
     """`--connect URL` against `rerun --serve-grpc --save` (a stand-in for a running viewer)."""
-    sys.path.insert(0, str(Path(__file__).parent))
-    from test_pipeline import _write_csv
-
-    csv = _write_csv(tmp_path / "samples.csv", seconds=4.0)
-    port = _free_port()
+    csv = ball_session_csv(tmp_path / "samples.csv", seconds=4.0)
+    port = free_port()
     got = tmp_path / "received.rrd"
+    from app.guarded_child import rerun_binary
+
+    # the binary itself: `python -m rerun_cli` is a wrapper that would leave it behind if killed
     server = subprocess.Popen(
         [
-            sys.executable,
-            "-m",
-            "rerun_cli",
+            str(rerun_binary()),
             "--serve-grpc",
             "--bind",
             "127.0.0.1",
@@ -331,7 +280,7 @@ def test_connect_streams_to_a_running_server(tmp_path: Path) -> None:
         for line in server.stderr:  # wait until it listens
             if "Listening for gRPC" in line:
                 break
-        p = graspmap(
+        p = run_graspmap(
             "replay",
             str(csv),
             "--speed",
@@ -343,11 +292,7 @@ def test_connect_streams_to_a_running_server(tmp_path: Path) -> None:
         )
         assert p.returncode == 0, p.stderr
     finally:
-        server.send_signal(signal.SIGINT)
-        try:
-            server.wait(15)
-        except subprocess.TimeoutExpired:
-            server.kill()
+        stop_process(server, timeout_s=15)
     paths = {ch.entity_path for ch in RrdReader(got).stream()}
     assert paths >= ISSUE4_PATHS
 
@@ -381,7 +326,7 @@ def moving_pair(tmp_path_factory: pytest.TempPathFactory) -> Path:
         "--no-progress",
     )
     for name, extra in (("fixed", ()), ("moving", ("--moving",))):
-        p = graspmap(
+        p = run_graspmap(
             "demo",
             *common,
             *extra,
@@ -430,7 +375,7 @@ def test_replays_honour_the_recorded_reference_station(moving_pair: Path) -> Non
     and contact; a --config without the reference station gives the uncorrected, smeared map."""
     tmp = moving_pair
     for name in ("fixed", "moving"):
-        p = graspmap(
+        p = run_graspmap(
             "replay",
             str(tmp / name),
             "--speed",
@@ -450,7 +395,7 @@ def test_replays_honour_the_recorded_reference_station(moving_pair: Path) -> Non
     print(f"paper: Chamfer {ch:.3f} cm, centroid gap {gap:.3f} cm")
     assert ch < cell
     (tmp / "no-reference.toml").write_text('contact = "stylus"\nsensor_model = "decay"\n')
-    p = graspmap(
+    p = run_graspmap(
         "replay",
         str(tmp / "moving"),
         "--speed",
@@ -473,7 +418,7 @@ def test_demo_at_16_stations_continuous_240_hz_keeps_up(tmp_path: Path) -> None:
     fingers = "\n".join(f'{st} = "f{st}"' for st in range(1, 17))
     (tmp_path / "16.toml").write_text(f"[fingers]\n{fingers}\n")
     rrd = tmp_path / "out.rrd"
-    p = graspmap(
+    p = run_graspmap(
         "demo",
         "--config",
         str(tmp_path / "16.toml"),

@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import run_graspmap, write_samples_csv
 
 from app.cli import main
 from app.export import probability_grid
@@ -20,13 +19,6 @@ ORIGIN = np.array([12.5, -17.5, -33.0])
 CENTRE = np.array([30.0, 0.0, -15.0])  # tracker frame; workspace (17.5, 17.5, 18.0)
 
 
-def write_csv(
-    path: Path, xyz: np.ndarray, station: np.ndarray, t_s: np.ndarray, extra_rows: list[str] | None = None
-) -> None:
-    rows = [f"{t:.4f},{s},{x:.4f},{y:.4f},{z:.4f}" for t, s, (x, y, z) in zip(t_s, station, xyz, strict=True)]
-    path.write_text("time_s,sensor,x_cm,y_cm,z_cm\n" + "\n".join(rows + (extra_rows or [])) + "\n")
-
-
 def sphere_recording(path: Path, n: int = 6000, radius: float = 5.0, seed: int = 0) -> np.ndarray:
     """Samples on a sphere around CENTRE, stations 1-3, plus a reference station 4 and a NaN row."""
     rng = np.random.default_rng(seed)
@@ -36,11 +28,12 @@ def sphere_recording(path: Path, n: int = 6000, radius: float = 5.0, seed: int =
     xyz = np.array([[float(f"{v:.4f}") for v in row] for row in xyz])  # what the CSV holds
     station = np.tile([1, 2, 3], n // 3 + 1)[:n]
     t = np.arange(n) / 240.0
-    write_csv(
+    write_samples_csv(
         path,
-        xyz,
-        station,
         t,
+        station,
+        xyz,
+        decimals=4,
         extra_rows=[f"{t[-1] + 0.01:.4f},4,30,0,-15", f"{t[-1] + 0.02:.4f},1,nan,0,-15"],
     )
     return xyz
@@ -191,13 +184,7 @@ def test_console_process_end_to_end(tmp_path: Path) -> None:
     csv = tmp_path / "run.csv"
     sphere_recording(csv, n=1200)
     out = tmp_path / "m.npz"
-    proc = subprocess.run(
-        [sys.executable, "-m", "app", "map", str(csv), "--export", str(out)],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-        timeout=120,
-    )
+    proc = run_graspmap("map", str(csv), "--export", str(out))
     assert proc.returncode == 0, proc.stderr
     assert "samples read: 1202" in proc.stdout
     assert out.is_file()

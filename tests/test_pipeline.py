@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import ball_session_csv
 from rerun.chunk import RrdReader
 
 from app.config import ExperimentConfig, config_to_toml
@@ -25,25 +26,9 @@ from devices.replay import ReplaySource
 from devices.samples import DeviceEvent, SampleBatch
 
 
-def _write_csv(path: Path, seconds: float = 12.0, rate_hz: float = 30.0, seed: int = 1) -> Path:
-    """Three fingers tapping a 4 cm ball centred at (30, 0, -8) tracker cm (inside the workspace)."""
-    rng = np.random.default_rng(seed)
-    n = int(seconds * rate_hz)
-    lines = ["time_s,sensor,x_cm,y_cm,z_cm"]
-    for i in range(n):
-        t = i / rate_hz
-        for st in (1, 2, 3):
-            d = rng.normal(size=3)
-            d /= np.linalg.norm(d)
-            p = np.array([30.0, 0.0, -8.0]) + 4.0 * d + rng.normal(scale=0.05, size=3)
-            lines.append(f"{t:.6f},{st},{p[0]:.4f},{p[1]:.4f},{p[2]:.4f}")
-    path.write_text("\n".join(lines) + "\n", encoding="ascii")
-    return path
-
-
 @pytest.fixture(scope="module")
 def csv_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return _write_csv(tmp_path_factory.mktemp("pipe") / "samples.csv")
+    return ball_session_csv(tmp_path_factory.mktemp("pipe") / "samples.csv")
 
 
 def _output(rrd: Path):

@@ -3,32 +3,21 @@ any `--speed`, and under load (the two runs of each test run at once, on each ot
 
 from __future__ import annotations
 
-import os
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-
-ROOT = Path(__file__).resolve().parents[1]
+from conftest import ROOT, graspmap_argv, headless_env
 
 
 def start_demo(out: Path, speed: float, *flags: str) -> subprocess.Popen[str]:
     """`graspmap demo` headless into `out/` (session directory and map.npz), as a child process."""
-    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
     out.mkdir(parents=True, exist_ok=True)  # --export is checked before the session makes anything
-    argv = [sys.executable, "-m", "app", "demo", "--seed", "7", "--seconds", "6", "--speed", str(speed)]
-    argv += [
-        "--headless",
-        "--no-progress",
-        "--record",
-        str(out / "session"),
-        "--export",
-        str(out / "map.npz"),
-    ]
+    argv = graspmap_argv("demo", "--seed", "7", "--seconds", "6", "--speed", str(speed), "--headless")
+    argv += ["--no-progress", "--record", str(out / "session"), "--export", str(out / "map.npz"), *flags]
     return subprocess.Popen(
-        [*argv, *flags], cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        argv, cwd=ROOT, env=headless_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
 
 

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import write_samples_csv
 
 from devices.errors import ConfigurationError, RecordingError
 from devices.io.csv import load_samples
@@ -21,11 +22,12 @@ from devices.samples import SampleBatch
 
 
 def make_csv(path: Path, duration_s: float, rate_hz: float = 100.0, stations: int = 3) -> Path:
+    """`stations` stations at `rate_hz` for `duration_s`, on a line (sample i at (i/2, -i/4, 1.5))."""
     n = int(duration_s * rate_hz) * stations
     t = np.repeat(np.arange(n // stations) / rate_hz, stations)
-    lines = [f"{ti!r},{i % stations + 1},{i * 0.5!r},{-i * 0.25!r},1.5\n" for i, ti in enumerate(t.tolist())]
-    path.write_text("time_s,sensor,x_cm,y_cm,z_cm\n" + "".join(lines))
-    return path
+    i = np.arange(n)
+    xyz = np.stack([i * 0.5, -i * 0.25, np.full(n, 1.5)], axis=1)
+    return write_samples_csv(path, t, i % stations + 1, xyz)
 
 
 def play(src: ReplaySource, deadline_s: float = 20.0) -> tuple[list[SampleBatch], float, float]:

@@ -4,22 +4,14 @@ line and exit status 2, leaving no session directory behind."""
 from __future__ import annotations
 
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
-
-ROOT = Path(__file__).resolve().parents[1]
+from conftest import run_graspmap
 
 
 def demo(tmp_path: Path, *argv: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "app", "demo", "--speed", "6", "--record", str(tmp_path / "s"), *argv],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
+    return run_graspmap("demo", "--speed", "6", "--record", str(tmp_path / "s"), *argv, timeout_s=timeout)
 
 
 @pytest.mark.parametrize("value", ["nan", "inf", "-1", "0"])

@@ -7,7 +7,6 @@ Sessions run in-process through the real recorder, replay source, acquisition th
 from __future__ import annotations
 
 import argparse
-import sys
 from collections import defaultdict
 from pathlib import Path
 
@@ -15,6 +14,9 @@ import numpy as np
 import pyarrow as pa
 import pytest
 from rerun.chunk import RrdReader
+from test_object_frame import CFG as REF_CFG
+from test_object_frame import REF, simulated_session
+from test_object_frame import run as preprocess_all
 
 from app.config import ExperimentConfig, config_to_toml
 from app.engine import IntervalMapper
@@ -31,11 +33,6 @@ from mapping.grid import ProbabilisticMap
 from mapping.sensor_models import make_model
 from mapping.shape import measure, superquadric_mesh
 from mapping.transforms import quat_wxyz_from_xyzw, rotation_angle_deg, rotation_from_quat_wxyz
-
-sys.path.insert(0, str(Path(__file__).parent))
-from test_object_frame import CFG as REF_CFG
-from test_object_frame import REF, simulated_session
-from test_object_frame import run as preprocess_all
 
 
 def _record(directory: Path, batch: SampleBatch, cfg: ExperimentConfig, chunk: int = 97) -> Path:

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import write_samples_csv
 
 from devices.io.csv import load_samples
 from devices.io.session import read_session
@@ -70,11 +71,7 @@ def make_source_csv(path: Path, n: int) -> np.ndarray:
     rng = np.random.default_rng(7)
     t = np.arange(n) / 600.0
     xyz = rng.normal(25, 8, (n, 3)).astype(np.float32).astype(np.float64)
-    lines = [
-        f"{ti!r},{i % 3 + 1},{x!r},{y!r},{z!r}\n"
-        for i, (ti, (x, y, z)) in enumerate(zip(t.tolist(), xyz.tolist(), strict=True))
-    ]
-    path.write_text("time_s,sensor,x_cm,y_cm,z_cm\n" + "".join(lines))
+    write_samples_csv(path, t, np.arange(n) % 3 + 1, xyz)
     return xyz
 
 

@@ -14,6 +14,7 @@ import time
 import numpy as np
 import pytest
 import serial
+from conftest import graspmap_argv, stop_process
 from hypothesis import given, settings
 from hypothesis import strategies as hst
 
@@ -474,22 +475,9 @@ def test_virtual_url_via_serial_for_url() -> None:
 def test_simulate_command_serves_until_terminated() -> None:
     import signal
     import subprocess
-    import sys
 
     proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "app",
-            "simulate",
-            "--listen",
-            "127.0.0.1:0",
-            "--object",
-            "box",
-            "--speed",
-            "5",
-            "--contact",
-        ],
+        graspmap_argv("simulate", "--listen", "127.0.0.1:0", "--object", "box", "--speed", "5", "--contact"),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -502,13 +490,10 @@ def test_simulate_command_serves_until_terminated() -> None:
             assert recv_until(s, lambda b: b.endswith(BANNER)) == BANNER
             s.sendall(b"\x16\r")
             assert b"Polhemus LIBERTY" in recv_until(s, lambda b: b.count(b"\r\n") >= 5)
-        proc.send_signal(signal.SIGTERM)
-        assert proc.wait(timeout=5) == 0
-        assert "open socket://" in proc.stderr.read()  # type: ignore[union-attr]
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+        rc = stop_process(proc, signal.SIGTERM, timeout_s=5)
+    assert rc == 0
+    assert "open socket://" in proc.stderr.read()  # type: ignore[union-attr]
 
 
 def test_simulate_command_rejects_a_bad_listen_address() -> None:

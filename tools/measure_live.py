@@ -1,6 +1,6 @@
 """Measure the live app's Rerun cost: .rrd MB per minute and logging CPU as a fraction of a core.
 
-`python tests/measure_live.py [--seconds 60] [--speed 1]` runs `graspmap demo` at 15 Hz polling and
+`python tools/measure_live.py [--seconds 60] [--speed 1]` runs `graspmap demo` at 15 Hz polling and
 at continuous 240 Hz, each once with `--save` and once `--headless`, and prints a table.
 """
 

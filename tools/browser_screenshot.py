@@ -1,6 +1,6 @@
 """Screenshot of the Rerun web viewer in headless Chromium (DevTools protocol, stdlib only).
 
-Run `python tests/browser_screenshot.py [docs/viewer.png]` to regenerate the README screenshot: it
+Run `python tools/browser_screenshot.py [docs/viewer.png]` to regenerate the README screenshot: it
 starts `graspmap demo --serve`, waits for the session to end, then shoots the viewer.
 """
 

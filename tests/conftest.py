@@ -1,0 +1,226 @@
+"""Shared test helpers, and the session-wide check that no test leaves a process running.
+
+Tests import the helpers by name (`from conftest import wait_for, write_samples_csv`): waiting on a
+condition, writing samples CSVs, free ports, running `graspmap` in a child process and ending one.
+Small real captures live in `tests/data/` (`DATA`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = Path(__file__).resolve().parent / "data"
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))  # `tools/` (scripts some tests reuse) and the packages, from anywhere
+
+#: prctl option: orphaned descendants are re-parented to this process instead of init.
+_PR_SET_CHILD_SUBREAPER = 36
+
+
+# ------------------------------------------------------------------------------------------ waiting
+
+
+def wait_for(
+    cond: Callable[[], object], timeout_s: float = 5.0, what: str = "condition", interval_s: float = 0.01
+) -> None:
+    """Poll `cond()` until it is true; AssertionError naming `what` after `timeout_s` wall seconds."""
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
+        time.sleep(interval_s)
+
+
+# --------------------------------------------------------------------------------------------- files
+
+
+def write_samples_csv(
+    path: Path,
+    t_s: Sequence[float] | np.ndarray,
+    station: Sequence[int] | np.ndarray,
+    xyz_cm: Sequence[Sequence[float]] | np.ndarray,
+    *,
+    decimals: int | None = None,
+    extra_rows: Sequence[str] = (),
+) -> Path:
+    """A hand-made samples CSV (`time_s,sensor,x_cm,y_cm,z_cm`), one row per sample, then
+    `extra_rows` as given. Times and positions are written exactly (`repr`), or to `decimals`."""
+    t = np.asarray(t_s, dtype=np.float64).reshape(-1)
+    st = np.asarray(station).reshape(-1)
+    xyz = np.asarray(xyz_cm, dtype=np.float64).reshape(-1, 3)
+    if not len(t) == len(st) == len(xyz):
+        raise ValueError(f"{len(t)} times, {len(st)} stations and {len(xyz)} positions, expected as many")
+    num = repr if decimals is None else (lambda v: f"{v:.{decimals}f}")
+    rows = [
+        f"{num(ti)},{int(s)},{num(x)},{num(y)},{num(z)}"
+        for ti, s, (x, y, z) in zip(t.tolist(), st.tolist(), xyz.tolist(), strict=True)
+    ]
+    path.write_text("time_s,sensor,x_cm,y_cm,z_cm\n" + "".join(r + "\n" for r in [*rows, *extra_rows]))
+    return path
+
+
+def ball_session_csv(path: Path, seconds: float = 12.0, rate_hz: float = 30.0, seed: int = 1) -> Path:
+    """Three fingers tapping a 4 cm ball centred at (30, 0, -8) tracker cm (inside the default
+    workspace), `rate_hz` cycles per second of stations 1-3, as a samples CSV."""
+    rng = np.random.default_rng(seed)
+    n = int(seconds * rate_hz)
+    d = rng.normal(size=(3 * n, 3))
+    xyz = np.array([30.0, 0.0, -8.0]) + 4.0 * d / np.linalg.norm(d, axis=1, keepdims=True)
+    xyz += rng.normal(scale=0.05, size=xyz.shape)
+    t = np.repeat(np.arange(n) / rate_hz, 3)
+    return write_samples_csv(path, t, np.tile([1, 2, 3], n), xyz)
+
+
+# ----------------------------------------------------------------------------------------- processes
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on right now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def headless_env() -> dict[str, str]:
+    """This environment without a display, and with the source tree importable."""
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+def graspmap_argv(*argv: str) -> list[str]:
+    """The command line of `graspmap ARGV` from the source tree."""
+    return [sys.executable, "-m", "app", *argv]
+
+
+def run_graspmap(*argv: str, cwd: Path = ROOT, timeout_s: float = 120.0) -> subprocess.CompletedProcess[str]:
+    """Run `graspmap ARGV` headless to its end (killed past `timeout_s`); the finished process."""
+    return subprocess.run(
+        graspmap_argv(*argv),
+        cwd=cwd,
+        env=headless_env(),
+        capture_output=True,
+        text=True,
+        timeout=timeout_s,
+        check=False,
+    )
+
+
+def stop_process(proc: subprocess.Popen, sig: int = signal.SIGINT, timeout_s: float = 30.0) -> int:
+    """Send `sig` (Ctrl-C by default) and wait; SIGKILL past `timeout_s`. The exit status."""
+    if proc.poll() is None:
+        with contextlib.suppress(ProcessLookupError):
+            proc.send_signal(sig)
+        try:
+            proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout_s)
+    return int(proc.returncode)
+
+
+# ------------------------------------------------------------------------ no process outlives a test
+
+
+def _processes() -> dict[int, tuple[int, str]]:
+    """pid -> (parent pid, state letter) of every process (from /proc; no psutil)."""
+    out: dict[int, tuple[int, str]] = {}
+    for entry in os.scandir("/proc"):
+        if not entry.name.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry.name}/stat", "rb") as f:
+                stat = f.read().decode("ascii", "replace")
+        except OSError:
+            continue  # gone meanwhile
+        # "pid (comm) state ppid ...": comm may hold spaces and parentheses
+        fields = stat[stat.rindex(")") + 2 :].split()
+        out[int(entry.name)] = (int(fields[1]), fields[0])
+    return out
+
+
+def live_descendants() -> set[int]:
+    """Pids of every running (not zombie) descendant of this process."""
+    procs = _processes()
+    children: dict[int, list[int]] = {}
+    for pid, (ppid, _) in procs.items():
+        children.setdefault(ppid, []).append(pid)
+    found: set[int] = set()
+    todo = list(children.get(os.getpid(), []))
+    while todo:
+        pid = todo.pop()
+        if pid in found:
+            continue
+        found.add(pid)
+        todo += children.get(pid, [])
+    return {pid for pid in found if procs[pid][1] != "Z"}
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            return f.read().replace(b"\0", b" ").decode("utf-8", "replace").strip() or "?"
+    except OSError:
+        return "(gone)"
+
+
+def _reap_zombie_children() -> None:
+    """Collect exited children nobody waited for (orphans re-parented to us) - at the end only,
+    so that no `Popen.wait` of a running test loses its exit status."""
+    for pid, (ppid, state) in _processes().items():
+        if ppid == os.getpid() and state == "Z":
+            with contextlib.suppress(ChildProcessError):
+                os.waitpid(pid, os.WNOHANG)
+
+
+_first_seen: dict[int, tuple[str, str]] = {}  # pid -> (test after which it was seen, command line)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def no_process_outlives_the_suite() -> Iterator[None]:
+    """Fail the suite if a process started by a test is still running at the end.
+
+    This process becomes a child subreaper, so a grandchild orphaned by its parent (a viewer left by
+    a killed command) is re-parented here instead of to init and is found too. Leftovers are named
+    with the test after which they were first seen, then killed, so none outlives the suite.
+    """
+    if sys.platform.startswith("linux"):
+        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_CHILD_SUBREAPER, 1, 0, 0, 0)
+    before = live_descendants()  # anything pytest itself runs is not a test's
+    yield
+    # give processes that are shutting down a moment to finish
+    with contextlib.suppress(AssertionError):
+        wait_for(lambda: not (live_descendants() - before), timeout_s=10.0, interval_s=0.1)
+    left = sorted(live_descendants() - before)
+    report = [
+        f"pid {pid}: {_cmdline(pid)} (first seen after {_first_seen.get(pid, ('?',))[0]})" for pid in left
+    ]
+    for pid in left:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)
+    time.sleep(0.2)
+    _reap_zombie_children()
+    if left:
+        pytest.fail(f"{len(left)} process(es) outlived the tests that started them:\n" + "\n".join(report))
+
+
+@pytest.fixture(autouse=True)
+def _note_new_processes(request: pytest.FixtureRequest) -> Iterator[None]:
+    """Remember after which test each new descendant was first seen (for the end-of-suite report)."""
+    yield
+    for pid in live_descendants():
+        if pid not in _first_seen:
+            _first_seen[pid] = (request.node.nodeid, _cmdline(pid))
