@@ -24,7 +24,7 @@ from mapping.sensor_models import L_EPS, PaperModel
 ORIGIN_CM = (12.5, -17.5, -33.0)  # the default workspace: x 12.5..47.5, y -17.5..17.5, z -33..2
 POOL = 1 << 22  # samples generated once and fed repeatedly (generation is not what we time)
 FEED = 1 << 21  # samples per update call: memory stays bounded for 100 million
-#: Issue 2's load target: 2.6 million rows (an hour at 240 Hz, 3 stations) in about a second.
+#: The load target: 2.6 million rows (an hour at 240 Hz, 3 stations) in about a second.
 LOAD_TARGET_ROWS_PER_S = 2_600_000 / 1.0
 
 #: The competitor of `graspmap map` end to end: read the CSV with pyarrow, insert into OctoMap.

@@ -16,7 +16,7 @@ from rerun.chunk import RrdReader
 
 ROOT = Path(__file__).resolve().parents[1]
 
-ISSUE4_PATHS = {
+STREAMED_PATHS = {
     "/world",
     "/world/workspace",
     "/world/fingers/thumb",
@@ -88,7 +88,7 @@ def test_demo_headless_to_rrd_and_export(tmp_path: Path) -> None:
     assert p.returncode == 0, p.stderr
     updates = _summary_int(p.stdout, "updates")
     chunks = _read(rrd)
-    assert set(chunks) >= ISSUE4_PATHS
+    assert set(chunks) >= STREAMED_PATHS
     timelines = {t for cs in chunks.values() for ch in cs for t in ch.timeline_names}
     assert {"sensor_time", "update"} <= timelines
     # one /world/map/occupied row per update, numbered 1..updates on the update timeline
@@ -113,7 +113,7 @@ def test_demo_headless_to_rrd_and_export(tmp_path: Path) -> None:
     assert rows / len(thumb) >= 5
     assert (tmp_path / "session" / "samples.csv").exists()
     assert (tmp_path / "session" / "raw.bin").stat().st_size > 0
-    # issue 6: the shape, measured once at the end, in the summary, the export and the .rrd
+    # the shape, measured once at the end, in the summary, the export and the .rrd
     assert "shape: " in p.stdout and "stray cells removed" in p.stdout
     assert export["extent_cm"].shape == (3,) and np.all(export["extent_cm"] > 0)
     axes = export["principal_axes"]
@@ -176,7 +176,7 @@ def test_live_against_simulate_with_faults(live_session: tuple[Path, Path, str])
     tmp, session, stdout = live_session
     assert _summary_int(stdout, "occupied cells") > 0
     chunks = _read(tmp / "live.rrd")
-    assert set(chunks) >= ISSUE4_PATHS
+    assert set(chunks) >= STREAMED_PATHS
     texts = [t[0] for ch in chunks["/log"] for t in ch.to_record_batch().column("TextLog:text").to_pylist()]
     kinds = {m.group(1) for t in texts if (m := re.match(r"\[(\w+)\]", t))}
     assert {"connected", "identity"} <= kinds
@@ -294,7 +294,7 @@ def test_connect_streams_to_a_running_server(tmp_path: Path) -> None:
     finally:
         stop_process(server, timeout_s=15)
     paths = {ch.entity_path for ch in RrdReader(got).stream()}
-    assert paths >= ISSUE4_PATHS
+    assert paths >= STREAMED_PATHS
 
 
 def _chamfer_and_gap(a: np.lib.npyio.NpzFile, b: np.lib.npyio.NpzFile) -> tuple[float, float]:

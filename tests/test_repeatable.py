@@ -28,6 +28,8 @@ def start_demo(out: Path, speed: float, *flags: str) -> subprocess.Popen[str]:
 )
 def test_same_seed_same_samples_and_map_at_two_speeds(tmp_path: Path, flags: tuple[str, ...]) -> None:
     runs = {speed: tmp_path / f"x{speed:g}" for speed in (2.0, 12.0)}
+    for out in runs.values():
+        out.mkdir()
     procs = [start_demo(out, speed, *flags) for speed, out in runs.items()]
     for p in procs:
         _, err = p.communicate(timeout=120)

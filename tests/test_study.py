@@ -9,11 +9,11 @@ from pathlib import Path
 import numpy as np
 import pyarrow.csv as pacsv
 import pytest
+from conftest import ROOT, run_graspmap
 
 from app.cli import main
 from app.study import COLUMNS, sessions_of
 
-ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "recordings" / "sample-bottle-90s"
 
 
@@ -32,15 +32,13 @@ def study(tmp_path: Path) -> Path:
     return root
 
 
-def test_a_study_directory_gives_one_row_per_session(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
+def test_a_study_directory_gives_one_row_per_session(tmp_path: Path) -> None:
     root = study(tmp_path)
     out = tmp_path / "results.csv"
-    code = main(["map", str(root), str(tmp_path / "missing.csv"), "--table", str(out), "--jobs", "2"])
-    captured = capsys.readouterr()
-    assert code == 2  # some sessions failed; the table is written anyway
-    assert "sessions 5/5, 2 failed" in captured.err
+    # in a child process: the worker pool's fork server and resource tracker end with the command
+    p = run_graspmap("map", str(root), str(tmp_path / "missing.csv"), "--table", str(out), "--jobs", "2")
+    assert p.returncode == 2, p.stderr  # some sessions failed; the table is written anyway
+    assert "sessions 5/5, 2 failed" in p.stderr
     with out.open() as f:
         rows = list(csv.DictReader(f))
     assert list(rows[0]) == list(COLUMNS)

@@ -353,8 +353,9 @@ def _session_bytes(poll_hz: float | None, poll_gaps_s: list[float], read_gaps_s:
     for gap in read_gaps_s:
         clock.t += gap
         out += drain(d)
-    clock.t = 1000.0 + 1.5  # both runs end at the same simulated time
-    out += drain(d)
+    clock.t = 1000.0 + 1.5  # both runs end at the same simulated time...
+    while chunk := drain(d):  # ...once the unit has caught up (it releases a batch per read)
+        out += chunk
     return bytes(out)
 
 
@@ -368,6 +369,23 @@ def test_the_sample_clock_makes_the_bytes_independent_of_when_the_host_asks() ->
     assert _session_bytes(None, [1 / 30] * 12, [0.004] * 200) != _session_bytes(
         None, list(rng.uniform(0.0, 0.06, 12)), [0.004] * 200
     )
+
+
+def test_a_sample_clock_behind_the_wall_clock_catches_up_in_batches_and_loses_nothing(
+    clock: FakeClock,
+) -> None:
+    from devices.virtual.device import SAMPLE_CLOCK_BATCH
+
+    d = VirtualLiberty(banner=False, poll_hz=15.0, clock=clock)
+    d.write(b"F1\rO*,9,1\rQ0\rC\r")
+    clock.t += 10.0  # a host (or a unit) that was starved of CPU for 10 s: 2400 cycles are due
+    per_read, frames = [], []
+    while chunk := drain(d):
+        recs = split_binary(chunk)
+        per_read.append(len(recs) // 3)
+        frames += [struct.unpack_from("<I", r[3])[0] for r in recs if r[0] == 1]
+    assert max(per_read) == SAMPLE_CLOCK_BATCH
+    assert frames == list(range(1, 2401)) and d.stats.overflow_cycles == 0
 
 
 def test_polls_on_the_sample_clock_are_k_over_the_rate_exactly(clock: FakeClock) -> None:

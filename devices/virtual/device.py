@@ -38,6 +38,9 @@ DEFAULT_ITEMS: tuple[int, ...] = (2, 4, 1)
 REBOOT_S = 10.0  # simulated seconds a soft reboot (^Y) keeps the unit busy
 MAX_OUTPUT_BYTES = 4 << 20  # the unit's output is dropped (frames lost) beyond this backlog
 _NOISE_BLOCK = 256  # cycles whose sensor noise is drawn together (one generator per block)
+#: Continuous cycles one read releases at most with a sample clock: a unit short of CPU falls behind
+#: the wall clock and keeps sending, instead of computing a long backlog in one go while the host waits.
+SAMPLE_CLOCK_BATCH = 60
 ERROR_TEXT: dict[int, str] = {
     1: "Invalid Command",
     2: "Invalid Station",
@@ -166,7 +169,9 @@ class VirtualLiberty:
     too: the k-th `P` after `Q0` returns the sample of session time k / poll_hz, and `C` starts on
     the frame after the newest sample, so no sample depends on when the host's bytes arrive (the
     wall clock only paces delivery; the host paces its polls). Without it a `P` samples the moment
-    it arrives, as a real unit does. Sensor noise and line faults are a function of the seed and
+    it arrives, as a real unit does. With a sample clock a unit short of CPU releases at most
+    SAMPLE_CLOCK_BATCH cycles per read: it falls behind the wall clock instead of stalling the link
+    or losing cycles. Sensor noise and line faults are a function of the seed and
     the cycle's serial number, not of how cycles are batched: the same seed gives the same samples
     at any speed.
     `table_tilt_deg` tilts the table and everything on it about a horizontal axis at azimuth
@@ -439,7 +444,9 @@ class VirtualLiberty:
         if self.faults.stall_after_s is not None:
             stall_at = self._stream_started + self.faults.stall_after_s
         last = self._frame_at(now if stall_at is None else min(now, stall_at))
-        if stall_at is not None and now >= stall_at:
+        if self.poll_hz is not None:
+            last = min(last, self._next_frame + SAMPLE_CLOCK_BATCH - 1)
+        if stall_at is not None and now >= stall_at and last >= self._frame_at(stall_at):
             # the stall fault: continuous output stops (after the cycles due by then) until `C`
             self.continuous = False
             self.stats.stalls += 1
