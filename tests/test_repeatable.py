@@ -39,6 +39,6 @@ def test_same_seed_same_samples_and_map_at_two_speeds(tmp_path: Path, flags: tup
     assert samples == (fast / "session" / "samples.csv").read_bytes()
     assert samples.count(b"\n") > 6 * 15 * 3  # every station, the whole 6 s
     with np.load(slow / "map.npz") as a, np.load(fast / "map.npz") as b:
-        assert sorted(a) == sorted(b) and "evidence_probability" in a
+        assert sorted(a) == sorted(b) and int(a["occupied_count"]) > 0
         for key in a:
             np.testing.assert_array_equal(a[key], b[key], err_msg=key)
