@@ -6,6 +6,7 @@ of the virtual Liberty at 16 stations, continuous 240 Hz.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import re
@@ -43,13 +44,21 @@ def _run_measured(argv: Sequence[str], cwd: Path | None = None) -> dict[str, Any
     with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
         t0 = time.perf_counter()
         proc = subprocess.Popen(list(argv), cwd=cwd, stdout=out, stderr=err, text=True, env=_env())
-        if hasattr(os, "wait4"):
-            _, status, ru = os.wait4(proc.pid, 0)
-            proc.returncode = os.waitstatus_to_exitcode(status)
-            usage = {"cpu_s": ru.ru_utime + ru.ru_stime, "peak_bytes": ru.ru_maxrss * 1024.0}
-        else:  # pragma: no cover - not on Linux
-            proc.wait()
-            usage = {"cpu_s": math.nan, "peak_bytes": math.nan}
+        _RUNNING.add(proc)
+        try:
+            if hasattr(os, "wait4"):
+                _, status, ru = os.wait4(proc.pid, 0)
+                proc.returncode = os.waitstatus_to_exitcode(status)
+                usage = {"cpu_s": ru.ru_utime + ru.ru_stime, "peak_bytes": ru.ru_maxrss * 1024.0}
+            else:  # pragma: no cover - not on Linux
+                proc.wait()
+                usage = {"cpu_s": math.nan, "peak_bytes": math.nan}
+        except BaseException:  # the bench was stopped (SIGTERM, Ctrl-C): its child ends with it
+            _stop_running()
+            proc.wait(10)
+            raise
+        finally:
+            _RUNNING.discard(proc)
         wall = time.perf_counter() - t0
         out.seek(0)
         err.seek(0)
@@ -58,6 +67,18 @@ def _run_measured(argv: Sequence[str], cwd: Path | None = None) -> dict[str, Any
         tail = (stderr.strip().splitlines() or ["no output"])[-1]
         raise RuntimeError(f"{' '.join(map(str, argv[:5]))}... failed: {tail}")
     return {"wall_s": wall, **usage, "stdout": stdout, "stderr": stderr}
+
+
+#: children of `_run_measured` still running (some run in threads): stopped if the bench is stopped
+_RUNNING: set[subprocess.Popen[str]] = set()
+
+
+def _stop_running() -> None:
+    """Kill every measured child still running (the thread waiting on each one reaps it)."""
+    for proc in list(_RUNNING):
+        if proc.returncode is None:
+            with contextlib.suppress(ProcessLookupError):
+                proc.kill()
 
 
 def _env() -> dict[str, str]:
@@ -232,10 +253,14 @@ def live(tmp: Path, seconds: float, stations: int = LIVE_STATIONS) -> dict[str, 
     for t in threads:
         t.start()
     period = max(1.0, seconds / 60.0)
-    while any(t.is_alive() for t in threads):
-        threads[0].join(timeout=period)
-        if threads[0].is_alive() and rrd.exists():
-            sizes.append((time.monotonic() - t0, rrd.stat().st_size))
+    try:
+        while any(t.is_alive() for t in threads):
+            threads[0].join(timeout=period)
+            if threads[0].is_alive() and rrd.exists():
+                sizes.append((time.monotonic() - t0, rrd.stat().st_size))
+    except BaseException:  # stopped while the demos run in their threads: they end with the bench
+        _stop_running()
+        raise
     for t in threads:
         t.join()
     out: dict[str, Any] = {"stations": stations, "hz": LIVE_HZ, "seconds": seconds}

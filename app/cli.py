@@ -9,7 +9,9 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import signal
 import sys
+import threading
 import warnings
 from collections.abc import Sequence
 
@@ -54,6 +56,13 @@ def _named_command(argv: Sequence[str]) -> str | None:
     return None
 
 
+def _exit_on_sigterm(signum: int, frame: object) -> None:
+    """SIGTERM ends a command as an error would: `finally` blocks and `with` exits run, so child
+    processes are stopped and temporary files removed (the default action skips all of that).
+    Session commands install their own handler, which ends the session cleanly instead."""
+    raise SystemExit(128 + signum)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the `graspmap` console script."""
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -79,6 +88,8 @@ def _main(argv: list[str]) -> int:
         format="%(levelname)s %(name)s: %(message)s",
         stream=sys.stderr,
     )
+    in_main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _exit_on_sigterm) if in_main else None
     try:
         return int(args.run(args) or 0)
     except KNOWN_ERRORS as err:
@@ -89,6 +100,9 @@ def _main(argv: list[str]) -> int:
     except KeyboardInterrupt:
         print(f"graspmap {args.command}: interrupted", file=sys.stderr)
         return 130
+    finally:
+        if previous is not None:  # main() run in-process (tests) leaves the caller's handler
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

@@ -169,7 +169,8 @@ def live_descendants() -> set[int]:
     return {pid for pid in found if procs[pid][1] != "Z"}
 
 
-def _cmdline(pid: int) -> str:
+def command_line(pid: int) -> str:
+    """The command line of process `pid` ("(gone)" once it has ended)."""
     try:
         with open(f"/proc/{pid}/cmdline", "rb") as f:
             return f.read().replace(b"\0", b" ").decode("utf-8", "replace").strip() or "?"
@@ -206,7 +207,7 @@ def no_process_outlives_the_suite() -> Iterator[None]:
         wait_for(lambda: not (live_descendants() - before), timeout_s=10.0, interval_s=0.1)
     left = sorted(live_descendants() - before)
     report = [
-        f"pid {pid}: {_cmdline(pid)} (first seen after {_first_seen.get(pid, ('?',))[0]})" for pid in left
+        f"pid {pid}: {command_line(pid)} (first seen after {_first_seen.get(pid, ('?',))[0]})" for pid in left
     ]
     for pid in left:
         with contextlib.suppress(ProcessLookupError):
@@ -223,4 +224,4 @@ def _note_new_processes(request: pytest.FixtureRequest) -> Iterator[None]:
     yield
     for pid in live_descendants():
         if pid not in _first_seen:
-            _first_seen[pid] = (request.node.nodeid, _cmdline(pid))
+            _first_seen[pid] = (request.node.nodeid, command_line(pid))

@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 import json
+import signal
+import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import command_line, graspmap_argv, headless_env, live_descendants, stop_process, wait_for
 
 from app.bench import (
     ORIGIN_CM,
@@ -187,3 +191,27 @@ def test_target_verdicts_say_not_met() -> None:
         "shape summary, 3000 occupied cells": True,
     }
     assert format_targets({**res, "targets": verdicts(res)}).count("NOT MET") == 2
+
+
+@pytest.mark.slow
+def test_a_bench_ended_by_sigterm_leaves_no_child_running(tmp_path: Path) -> None:
+    """SIGTERM while the bench's measured demos run: the bench ends (143) and takes them along."""
+    before = live_descendants()
+    argv = graspmap_argv("bench", "--targets-only", "--target-sizes", "3000", "--study-sessions", "0")
+    proc = subprocess.Popen(
+        [*argv, "--live-seconds", "300"],
+        cwd=tmp_path,
+        env=headless_env(),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+
+        def demos_running() -> bool:
+            return any(" demo " in command_line(pid) for pid in live_descendants() - before)
+
+        wait_for(demos_running, timeout_s=240.0, what="the bench's live demos")
+    finally:
+        rc = stop_process(proc, signal.SIGTERM, timeout_s=30.0)
+    assert rc == 143
+    wait_for(lambda: not (live_descendants() - before), timeout_s=15.0, what="the bench's children to end")
