@@ -13,7 +13,7 @@ import tomllib
 from pathlib import Path
 
 import numpy as np
-from test_pipeline import _write_csv
+from conftest import ball_session_csv
 
 from app.config import ExperimentConfig, config_to_toml
 from app.engine import IntervalMapper
@@ -46,7 +46,7 @@ class _InterruptedWhileUpdating(RerunStreamer):
 
 def test_ctrl_c_during_the_finish_cuts_no_step(tmp_path: Path) -> None:
     cfg = ExperimentConfig()
-    csv = _write_csv(tmp_path / "in.csv", seconds=6.0)
+    csv = ball_session_csv(tmp_path / "in.csv", seconds=6.0)
     rec = _InterruptedWhileClosing(tmp_path / "s", config_toml=config_to_toml(cfg), identity="t")
     streamer = _InterruptedWhileUpdating(cfg, None)
     session = Session(
