@@ -219,10 +219,13 @@ class IntervalMapper:
 
         return measure(self.map, up=tuple(self.workspace.up_ws))
 
-    def export_npz(self, path: str | Path, *, shape: bool = True) -> Path:
+    def export_npz(
+        self, path: str | Path, *, shape: bool = True, extra: dict[str, Any] | None = None
+    ) -> Path:
         """Write the map and its history (`app.export.export_npz`); the same keys on every path.
 
-        shape: include the final shape fields (`self.shape`, measured now if `finish` did not).
+        shape: include the final shape fields (`self.shape`, measured now if `finish` did not);
+        extra: more arrays (the session's and `map`'s `coverage`).
         """
         from app.export import export_npz
 
@@ -231,18 +234,19 @@ class IntervalMapper:
             if self.shape is None:
                 self.shape = self.measure()
             report = self.shape
-        extra: dict[str, Any] = {
+        arrays: dict[str, Any] = {
             "sensor_model": self.cfg.sensor_model,
             "sigma_cm": self.cfg.sigma_cm,
             "interval_s": self.interval_s,
         }
         if self.backend.names:
-            extra["sources"] = np.array(self.backend.names)
+            arrays["sources"] = np.array(self.backend.names)
+        arrays.update(extra or {})
         return export_npz(
             path,
             self.map,
             samples_used=self.mapped.used,
-            extra=extra,
+            extra=arrays,
             centroid_history=self.history,
             threshold=self.cfg.threshold,
             shape=report,  # type: ignore[arg-type]

@@ -19,7 +19,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from app.engine import IntervalMapper, Step
+from app.coverage_view import LiveCoverage
+from app.engine import IntervalMapper, IntervalUpdate, Step
 from app.interrupts import InterruptShield
 from app.streaming import RerunStreamer
 from devices.acquisition import OVERRUN_KIND, SampleQueue
@@ -54,6 +55,8 @@ class Progress:
     queue_depth: int
     updates: int
     note: str = ""  # what is wrong right now (a stalled unit, a lost link), "" when all is well
+    coverage: float = math.nan  # estimated share of the surface explored (NaN: no estimate yet)
+    hint: str = ""  # where to touch next, in words
 
 
 @dataclass
@@ -74,6 +77,9 @@ class SessionResult:
     update_s_max: float = 0.0  # the longest map update with its streaming, wall seconds
     interrupts_during_finish: int = 0  # Ctrl-C / SIGTERM counted (not raised) while finishing
     caught_up: int = 0  # samples mapped from the recording after an overrun
+    coverage: float = math.nan  # estimated share of the surface explored at the end
+    hint: str = ""  # the last suggestion, in words
+    surface_path: Path | None = None
 
 
 class Session:
@@ -99,6 +105,9 @@ class Session:
         mapped in order, so the map is the one a consumer that never stalled would have made;
         without it (a replay) the thread waits for room.
     reconnect: reconnect when the link drops; stop_event: set it to end the session (SIGTERM).
+    coverage: the session's contacts, coverage estimate, suggestion and surface
+        (`app.coverage_view.LiveCoverage`; a new one by default); surface: the surface PLY written
+        at the end (tracker frame cm), or None (the mesh is built only when streamed or written).
     """
 
     def __init__(
@@ -115,6 +124,8 @@ class Session:
         catch_up: CatchUp | None = None,
         reconnect: bool = True,
         stop_event: threading.Event | None = None,
+        coverage: LiveCoverage | None = None,
+        surface: str | Path | None = None,
     ) -> None:
         self.source_factory = source_factory
         self.mapper = mapper
@@ -128,6 +139,10 @@ class Session:
         self.progress = progress
         self.reconnect = reconnect
         self.stop_event = stop_event or threading.Event()
+        self.surface_path = None if surface is None else Path(surface)
+        self.coverage = coverage or LiveCoverage()
+        self.coverage.want_surface = streamer.enabled or surface is not None
+        self.coverage.place(mapper.workspace)
         self.queue = SampleQueue(QUEUE_MAX_SAMPLES)
         self.result = SessionResult()
         self._acq: Any = None
@@ -244,8 +259,19 @@ class Session:
     def _stream(self, step: Step) -> None:
         """The engine's output to the streamer: the batch's samples, then each completed update."""
         self.streamer.log_prepared(step.prepared)
+        if len(step.prepared.map_ws_cm):
+            self.coverage.add(step.prepared.map_ws_cm)
         for update in step.updates:
             self.streamer.log_interval(update, self.mapper)
+            self._stream_coverage(update)
+
+    def _stream_coverage(self, update: IntervalUpdate) -> None:
+        """Coverage, suggestion and surface at an update, each when due (`app.coverage_view`)."""
+        new = self.coverage.at_update(update.t_s, final=update.final)
+        if new.estimate is not None:
+            self.streamer.log_coverage(new.estimate, update.centroid_ws_cm, update.t_s, update.index)
+        if new.surface is not None:
+            self.streamer.log_surface(new.surface, update.centroid_ws_cm, update.t_s, update.index)
 
     def _catch_up_from_recording(self, event: DeviceEvent) -> None:
         """Map the samples an overrun skipped, read back from the recording in order."""
@@ -294,6 +320,8 @@ class Session:
                 queue_depth=self.queue.qsize(),
                 updates=m.updates,
                 note=self._note,
+                coverage=self.coverage.coverage,
+                hint=self.coverage.hint,
             )
         )
 
@@ -307,6 +335,7 @@ class Session:
             ("closing the recording", self._stop_listeners),
             ("the last map update", self._final_update),
             ("exporting", self._export),
+            ("writing the surface", self._write_surface),
             ("closing the Rerun stream", self.streamer.close),
         ]
         for what, step in steps:
@@ -325,6 +354,8 @@ class Session:
         res.sensor_s = self.mapper.t_last
         res.wall_s = time.monotonic() - self._t0
         res.export_path = self.export
+        res.coverage = self.coverage.coverage
+        res.hint = self.coverage.hint
         try:
             self._report_progress(final=True)
         except (Exception, KeyboardInterrupt):  # a broken or interrupted display loses nothing
@@ -355,4 +386,14 @@ class Session:
     def _export(self) -> None:
         if self.export is not None:
             # the shape report of the final update: measured once, the same numbers as the summary
-            self.mapper.export_npz(self.export)
+            self.mapper.export_npz(self.export, extra={"coverage": np.float64(self.coverage.coverage)})
+
+    def _write_surface(self) -> None:
+        if self.surface_path is None:
+            return
+        from mapping.pointcloud import write_mesh_ply
+
+        mesh = self.coverage.final_surface()
+        ws = self.mapper.workspace
+        write_mesh_ply(self.surface_path, ws.to_tracker(mesh.vertices), mesh.triangles)
+        self.result.surface_path = self.surface_path

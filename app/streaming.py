@@ -23,8 +23,10 @@ from mapping.transforms import quat_wxyz_from_rotation, quat_xyzw_from_wxyz
 if TYPE_CHECKING:
     from app.engine import IntervalMapper, IntervalUpdate
     from app.preprocess import Prepared
+    from mapping.coverage import CoverageEstimate
     from mapping.grid import ProbabilisticMap
     from mapping.shape import ShapeReport
+    from mapping.surface import SurfaceMesh
 
 #: Angular resolution of the streamed shell mesh (the export keeps mapping.spherical's defaults).
 SHELL_N_THETA = 24
@@ -58,6 +60,10 @@ OBJECT_OCCUPIED = "object/occupied"
 OBJECT_SHELL = "object/shell"
 OBJECT_FIT = "object/fit"
 OBJECT_FIT_SUMMARY = "object/fit/summary"
+OBJECT_COVERAGE = "object/coverage"
+OBJECT_NEXT = "object/next"
+OBJECT_SURFACE = "object/surface"
+PLOT_COVERAGE = "plots/coverage"
 PLOT_OCCUPIED = "plots/occupied_cells"
 PLOT_SAMPLES = "plots/samples"
 PLOT_CENTROID = "plots/centroid"
@@ -72,6 +78,13 @@ SEGMENT_HZ = 30.0
 POSE_AXIS_CM = 5.0
 #: Thickness (cm) of the slab drawn for a touched table (`world/table`).
 TABLE_THICKNESS_CM = 0.3
+#: Angular grid of the streamed coverage shell (the estimate's own grid is finer).
+COVERAGE_N_THETA = 24
+COVERAGE_N_PHI = 48
+COVERAGE_SHELL_OUT_CM = 0.6
+#: Colours: the suggestion arrow, the explored surface mesh.
+NEXT_RGBA = [250, 90, 20, 255]
+SURFACE_RGBA = [150, 185, 215, 255]
 #: Rings of latitude of the streamed superquadric mesh (`object/fit`; 2n meridians).
 FIT_MESH_N = 20
 
@@ -206,6 +219,7 @@ class RerunStreamer:
         self._buf_rows = 0
         self._buf_since = time.monotonic()
         self._last_centroid: np.ndarray | None = None
+        self._last_hint = ""
         self.samples_sent = 0
         self.updates_sent = 0
         self._closed = False
@@ -588,29 +602,108 @@ class RerunStreamer:
         rec = self.rec
         if rec is None:
             return
+        from mapping.fit_check import judge_fit
         from mapping.shape import superquadric_mesh
 
         self._set_time(t_s, update)
         c_ws = np.asarray(centroid_ws_cm, dtype=np.float64).reshape(3)
-        if report.superquadric is not None and np.all(np.isfinite(c_ws)):
+        verdict = judge_fit(report, self.cfg.cell_cm)
+        # only a fit that describes the cells is drawn; until then the summary says why not
+        if verdict.holds and report.superquadric is not None and np.all(np.isfinite(c_ws)):
             verts, tris = superquadric_mesh(report.superquadric, FIT_MESH_N)
-            # an accepted fit in green, one the measurement did not trust in grey
-            colour = [80, 200, 120, 110] if report.fit_accepted else [150, 150, 150, 90]
             rec.log(
                 OBJECT_FIT,
                 rr.Mesh3D(
                     vertex_positions=(verts - c_ws).astype(np.float32),
                     triangle_indices=np.asarray(tris, dtype=np.uint32),
-                    albedo_factor=colour,
+                    albedo_factor=[80, 200, 120, 110],
                 ),
             )
         else:
             rec.log(OBJECT_FIT, rr.Clear(recursive=False))
         lines = report.summary_lines()
-        rec.log(OBJECT_FIT_SUMMARY, rr.TextDocument("\n".join(lines)))
+        rec.log(OBJECT_FIT_SUMMARY, rr.TextDocument("\n".join([*lines, f"drawn fit: {verdict.label}"])))
         if final:
             for line in lines:
                 rec.log(LOG, rr.TextLog(f"[shape] {line}", level="INFO"))
+
+    # ------------------------------------------------------------------ coverage and surface
+    def log_coverage(
+        self, est: CoverageEstimate, centroid_ws_cm: np.ndarray, t_s: float, update: int
+    ) -> None:
+        """The coverage estimate: `plots/coverage` (share 0-1), the shell coloured explored /
+        unexplored / out of reach as `object/coverage`, and the suggestion as the `object/next`
+        arrow from the centroid to the region, labelled with the hint (a `log` line when it changes).
+
+        est: `mapping.coverage.estimate` of the contacts (workspace frame, as the map's);
+        centroid_ws_cm (3,): the map's centroid, the origin of the object frame.
+        """
+        rec = self.rec
+        if rec is None:
+            return
+        from mapping.coverage import resample, shell_colours
+        from mapping.spherical import shell_mesh
+
+        self._set_time(t_s, update)
+        rec.log(PLOT_COVERAGE, rr.Scalars(float(est.coverage)))
+        c_ws = np.asarray(centroid_ws_cm, dtype=np.float64).reshape(3)
+        if not np.all(np.isfinite(c_ws)):
+            return
+        coarse = resample(est, COVERAGE_N_THETA, COVERAGE_N_PHI)
+        # drawn a little outside the estimated surface so that the surface mesh shows through
+        verts, tris = shell_mesh(coarse.radius_cm + COVERAGE_SHELL_OUT_CM, coarse.theta, coarse.phi)
+        rec.log(
+            OBJECT_COVERAGE,
+            rr.Mesh3D(
+                vertex_positions=(verts + (coarse.centre_cm - c_ws)).astype(np.float32),
+                triangle_indices=tris,
+                vertex_colors=shell_colours(coarse),
+            ),
+        )
+        sug = est.suggestion
+        if sug is None:
+            rec.log(OBJECT_NEXT, rr.Clear(recursive=False))
+            hint = ""
+        else:
+            hint = sug.hint
+            label = f"next: {hint} ({100.0 * sug.share:.0f}% of the surface)"
+            rec.log(
+                OBJECT_NEXT,
+                rr.Arrows3D(
+                    origins=[[0.0, 0.0, 0.0]],
+                    vectors=[sug.target_cm - c_ws],
+                    colors=[NEXT_RGBA],
+                    radii=[0.25],
+                    labels=[label],
+                    show_labels=True,
+                ),
+            )
+        if hint != self._last_hint:
+            text = f"[coverage] {100.0 * est.coverage:.0f}% explored" + (f"; next: {hint}" if hint else "")
+            rec.log(LOG, rr.TextLog(text, level="INFO"))
+            self._last_hint = hint
+
+    def log_surface(self, mesh: SurfaceMesh, centroid_ws_cm: np.ndarray, t_s: float, update: int) -> None:
+        """The explored surface (workspace frame cm, as the map) as the `object/surface` mesh (object
+        frame)."""
+        rec = self.rec
+        if rec is None:
+            return
+        self._set_time(t_s, update)
+        c_ws = np.asarray(centroid_ws_cm, dtype=np.float64).reshape(3)
+        if mesh.empty or not np.all(np.isfinite(c_ws)):
+            rec.log(OBJECT_SURFACE, rr.Clear(recursive=False))
+            return
+        verts = mesh.vertices - c_ws
+        rec.log(
+            OBJECT_SURFACE,
+            rr.Mesh3D(
+                vertex_positions=verts.astype(np.float32),
+                triangle_indices=np.asarray(mesh.triangles, dtype=np.uint32),
+                vertex_normals=mesh.vertex_normals().astype(np.float32),
+                albedo_factor=SURFACE_RGBA,
+            ),
+        )
 
     # ------------------------------------------------------------------ events
     def log_event(self, event: DeviceEvent, t_s: float | None = None) -> None:
@@ -700,16 +793,36 @@ def make_blueprint(
                 row_shares=[3, 1],
             ),
             rrb.Vertical(
-                rrb.Spatial3DView(
-                    name="object (centroid frame)",
-                    origin=f"/{OBJECT}",
-                    contents=["$origin/**", f"/{OBJECT_OCCUPIED}", f"/{OBJECT_SHELL}", f"/{OBJECT_FIT}"],
+                rrb.Tabs(
+                    # what was touched and where to touch next, over the explored surface
+                    rrb.Spatial3DView(
+                        name="coverage (where to touch next)",
+                        origin=f"/{OBJECT}",
+                        contents=["$origin", f"/{OBJECT_SURFACE}", f"/{OBJECT_COVERAGE}", f"/{OBJECT_NEXT}"],
+                    ),
+                    rrb.Spatial3DView(
+                        name="object (centroid frame)",
+                        origin=f"/{OBJECT}",
+                        contents=[
+                            "$origin/**",
+                            f"/{OBJECT_OCCUPIED}",
+                            f"/{OBJECT_SHELL}",
+                            f"/{OBJECT_FIT}",
+                            f"- /{OBJECT_COVERAGE}",
+                            f"- /{OBJECT_NEXT}",
+                            f"- /{OBJECT_SURFACE}",
+                        ],
+                    ),
+                    active_tab=0,
                 ),
                 rrb.TextDocumentView(name="shape", origin=f"/{OBJECT_FIT_SUMMARY}"),
+                rrb.TimeSeriesView(
+                    name="coverage (share of the surface, estimated)", origin=f"/{PLOT_COVERAGE}"
+                ),
                 rrb.TimeSeriesView(name="occupied cells", origin=f"/{PLOT_OCCUPIED}"),
                 rrb.TimeSeriesView(name="samples mapped", origin=f"/{PLOT_SAMPLES}"),
                 rrb.TimeSeriesView(name="centroid (workspace cm)", origin=f"/{PLOT_CENTROID}"),
-                row_shares=[3, 1, 1, 1, 1],
+                row_shares=[3, 1, 1, 1, 1, 1],
             ),
             column_shares=[3, 2],
         ),

@@ -75,6 +75,30 @@ def write_ply(
     atomic_write_bytes(Path(path), head + body)
 
 
+def write_mesh_ply(path: str | Path, vertices_cm: np.ndarray, triangles: np.ndarray) -> None:
+    """Write a triangle mesh as binary PLY: (V, 3) vertices (cm, float32 x, y, z) and (T, 3) vertex
+    indices (uint8 count + int32 indices per face, the layout every mesh tool reads); atomic."""
+    v = np.asarray(vertices_cm, dtype=np.float64)
+    t = np.asarray(triangles)
+    if v.ndim != 2 or v.shape[1] != 3:
+        raise MappingError(f"mesh vertices have shape {v.shape}, expected (V, 3)")
+    if t.ndim != 2 or t.shape[1] != 3:
+        raise MappingError(f"mesh triangles have shape {t.shape}, expected (T, 3)")
+    if t.size and (t.min() < 0 or t.max() >= v.shape[0]):
+        raise MappingError(
+            f"mesh triangles index vertices {t.min()}..{t.max()}, expected 0..{v.shape[0] - 1}"
+        )
+    header = (
+        "ply\nformat binary_little_endian 1.0\ncomment graspmap explored surface, cm\n"
+        f"element vertex {v.shape[0]}\nproperty float x\nproperty float y\nproperty float z\n"
+        f"element face {t.shape[0]}\nproperty list uchar int vertex_indices\nend_header\n"
+    ).encode("ascii")
+    faces = np.empty(t.shape[0], dtype=[("n", "u1"), ("i", "<i4", (3,))])
+    faces["n"] = 3
+    faces["i"] = t
+    atomic_write_bytes(Path(path), header + v.astype("<f4").tobytes() + faces.tobytes())
+
+
 def _current_umask() -> int:
     """The process umask, read without changing it where the OS allows.
 

@@ -120,8 +120,14 @@ def test_demo_headless_to_rrd_and_export(tmp_path: Path) -> None:
     assert axes.shape == (3, 3)
     np.testing.assert_allclose(axes @ axes.T, np.eye(3), atol=1e-9)
     assert {"/object/fit", "/object/fit/summary"} <= set(chunks)
+    # the fit is drawn only when it describes the cells (a superquadric rarely fits a bottle);
+    # the summary says which, with its residual and support
+    summary = [ch for ch in chunks["/object/fit/summary"] if not ch.is_static]
+    label = _last_row(summary, "update", "TextDocument:text")[0].splitlines()[-1]
+    assert label.startswith("drawn fit: ") and "rms" in label and "cells" in label
     fit = [ch for ch in chunks["/object/fit"] if not ch.is_static]
-    assert fit and len(_last_row(fit, "update", "Mesh3D:vertex_positions")) > 100
+    if "not enough data yet" not in label:
+        assert len(_last_row(fit, "update", "Mesh3D:vertex_positions")) > 100
 
 
 @pytest.fixture(scope="module")

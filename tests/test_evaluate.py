@@ -31,8 +31,18 @@ def test_small_evaluate_prints_the_table(capsys: pytest.CaptureFixture[str]) -> 
         "removed",
     ):
         assert col in head
-    rows = [ln for ln in lines if ln.startswith("| mug |")]
+    first = lines.index(head)
+    block = []
+    for ln in lines[first + 2 :]:
+        if not ln.startswith("|"):
+            break
+        block.append(ln)
+    rows = [ln for ln in block if ln.startswith("| mug |")]
     assert [r.split("|")[2].strip() for r in rows] == ["paper", "hit"]
+    # then the coverage estimate against the truth and the surface mesh's scores, one row each
+    assert any(ln.startswith("| object | seed | 30 s: est.") for ln in lines)
+    assert any(ln.startswith("| object | seed | Chamfer cm | F@0.5 | F@1 | area") for ln in lines)
+    assert len([ln for ln in lines if ln.startswith("| mug | 0 |")]) == 2
     for r in rows:
         fields = [f.strip() for f in r.strip("|").split("|")]
         assert 0.0 < float(fields[2]) < 5.0  # Chamfer cm

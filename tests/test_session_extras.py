@@ -238,10 +238,17 @@ def test_shape_is_measured_once_and_goes_to_summary_export_and_rerun(bottle, tmp
     assert npz["principal_axes"].shape == (3, 3) and int(npz["removed_cells"]) == report.removed_cells
     summary = format_summary("replay", s, None)
     assert report.summary_lines()[0] in summary
-    # object/fit: the superquadric in the object frame (relative to the map's centroid)
+    # object/fit: the superquadric in the object frame (relative to the map's centroid), drawn
+    # only when it describes the cells (mapping.fit_check), else cleared
+    from mapping.fit_check import judge_fit
+
+    verdict = judge_fit(report, cfg.cell_cm)
     chunks = _chunks(tmp_path / "s.rrd")
     upd, verts = _rows(chunks["/object/fit"], "Mesh3D:vertex_positions", "update")
-    assert upd[-1] == s.mapper.updates
+    cleared, _ = _rows(chunks["/object/fit"], "Clear:is_recursive", "update")
+    last = max([*upd.tolist(), *cleared.tolist()])
+    assert last == s.mapper.updates
+    assert (last in upd.tolist()) == verdict.holds
     # an intermediate measurement while mapping (the first one is due at once; later ones are
     # rate-limited by wall time and load), and the final one
     every = [
@@ -251,11 +258,13 @@ def test_shape_is_measured_once_and_goes_to_summary_export_and_rerun(bottle, tmp
         for u in ch.to_record_batch().column("update").to_pylist()
     ]
     assert len(every) >= 2 and every[-1] == s.mapper.updates and len(set(every)) == len(every)
-    got = np.asarray(verts[-1], dtype=np.float64)
-    want, _ = superquadric_mesh(report.superquadric, 20)
-    np.testing.assert_allclose(got, want - s.map.centroid_ws_cm(), atol=1e-3)
+    if verdict.holds:
+        got = np.asarray(verts[-1], dtype=np.float64)
+        want, _ = superquadric_mesh(report.superquadric, 20)
+        np.testing.assert_allclose(got, want - s.map.centroid_ws_cm(), atol=1e-3)
     _, text = _rows(chunks["/object/fit/summary"], "TextDocument:text", "update")
     assert report.summary_lines()[0] in text[-1][0]
+    assert text[-1][0].splitlines()[-1] == f"drawn fit: {verdict.label}"
 
 
 def test_sensor_model_and_threshold_flags_reach_the_session_config(tmp_path: Path) -> None:

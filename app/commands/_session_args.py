@@ -24,6 +24,7 @@ from app.config import (
     load_config,
     with_tip_offsets,
 )
+from app.coverage_view import LiveCoverage, SharedSuggestion
 from app.errors import KNOWN_ERRORS
 from app.interrupts import InterruptShield
 from app.pipeline import Progress, Session
@@ -66,6 +67,12 @@ def add_session_args(parser: argparse.ArgumentParser, *, seconds_default: float 
     )
     g.add_argument(
         "--export", metavar="OUT.npz", type=Path, help="write the final map (npz layout of `graspmap map`)"
+    )
+    g.add_argument(
+        "--surface",
+        metavar="OUT.ply",
+        type=Path,
+        help="write the explored surface as a triangle mesh (PLY, tracker frame cm) at the end",
     )
     g.add_argument(
         "--record",
@@ -111,6 +118,8 @@ def check_session_args(args: argparse.Namespace) -> None:
 
     if args.export is not None:
         check_writable(args.export, "--export")
+    if getattr(args, "surface", None) is not None:
+        check_writable(args.surface, "--surface")
     cloud = getattr(args, "fuse_cloud", None)
     if cloud is not None and not Path(cloud).is_file():
         what = "is a directory" if Path(cloud).is_dir() else "does not exist"
@@ -143,6 +152,8 @@ class ProgressLine:
             f"{p.elapsed_s:7.1f} s  device {p.sensor_s:7.1f} s  {p.samples_per_s:6.0f} samples/s"
             f"  {p.occupied:6d} cells  update {p.updates:5d}  queue {p.queue_depth}"
         )
+        if math.isfinite(p.coverage):
+            text += f"  explored ~{100.0 * p.coverage:3.0f}%" + (f"  next: {p.hint}" if p.hint else "")
         if p.note:
             text += f"  | {p.note}"
         # a new note (a stall...) is printed at once, not at the next 10 s line
@@ -184,6 +195,11 @@ def format_summary(
         + (f"; fell behind, {res.caught_up} samples caught up from the recording" if res.caught_up else ""),
     ]
     lines += [f"  {line}" for line in session.mapper.summary_lines()]
+    if math.isfinite(res.coverage):
+        lines.append(
+            f"  explored: about {100.0 * res.coverage:.0f}% of the surface (estimated from the contacts)"
+            + (f"; next: {res.hint}" if res.hint else "")
+        )
     if res.identity:
         lines.append(f"  device: {res.identity}")
     if res.events:
@@ -200,6 +216,8 @@ def format_summary(
         lines.append(f"  rerun recording: {rrd}")
     if res.export_path is not None and res.error is None:
         lines.append(f"  export: {res.export_path}")
+    if res.surface_path is not None:
+        lines.append(f"  surface: {res.surface_path}")
     return "\n".join(lines)
 
 
@@ -214,13 +232,17 @@ def run_session(
     seconds: float | None = None,
     max_wall_s: float | None = None,
     default_save: Path | None = None,
+    guide: SharedSuggestion | None = None,
+    table_cm: float | None = None,
 ) -> int:
     """Open recording + Rerun output, run a `Session`, print the summary; the exit status.
 
     make_source(recorder) returns the source factory (the recorder, possibly None, is where a
     driver sends its raw bytes). With --serve, the process keeps serving after the session until
     Ctrl-C so the web viewer can still load the data. default_save: the .rrd written when the
-    session has no directory and no sink flag is given (see `app.sinks.open_output`).
+    session has no directory and no sink flag is given (see `app.sinks.open_output`). guide: where
+    the suggestions go (a guided virtual hand); table_cm: the table's height along the tracker's up
+    when it is known (the coverage estimate).
     """
     from app.engine import IntervalMapper
     from app.maps import make_backend
@@ -254,6 +276,8 @@ def run_session(
             export=args.export,
             progress=progress,
             stop_event=stop,
+            coverage=LiveCoverage(guide=guide, table_cm=table_cm),
+            surface=getattr(args, "surface", None),
         )
     except BaseException:
         # nothing ran yet: leave no open recording, stream or empty session directory behind

@@ -11,9 +11,13 @@ from typing import Any
 
 from app.commands._session_args import add_session_args, run_session, session_config
 from app.config import ConfigError, ExperimentConfig
+from app.coverage_view import SharedSuggestion
 
 log = logging.getLogger(__name__)
 
+#: The virtual scene's table, as a height along up (tracker -Z): the objects stand on z = 0
+#: (docs/DESIGN.md), which the coverage estimate may then count from.
+DEMO_TABLE_CM = 0.0
 #: The driver's fastest polling rate (wall-clock polls per second).
 MAX_POLL_HZ = 240.0
 #: The reference station `--moving` configures when the config names none.
@@ -72,6 +76,12 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         help="continuous output at 120 or 240 Hz instead of polling at the config rate",
     )
     p.add_argument(
+        "--guided",
+        action="store_true",
+        help="the virtual hand steers each stroke to the region the session suggests touching next "
+        "(the arrow in the object view)",
+    )
+    p.add_argument(
         "--faults", metavar="LIST", help="line faults of the virtual unit, e.g. garbage,gaps,flags,drop=5"
     )
     p.add_argument(
@@ -105,6 +115,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--speed is {args.speed}, expected a number > 0")
     cfg = demo_config(args)
     faults = Faults.parse(args.faults)
+    guide = SharedSuggestion() if getattr(args, "guided", False) else None
     # the virtual unit reports the configured reference station and raises the contact signals
     # whenever the config gates on them, so a --config with either works without the flags
     server = VirtualLibertyServer(
@@ -124,6 +135,7 @@ def run(args: argparse.Namespace) -> int:
         table_tilt_deg=args.table_tilt,
         table_tilt_axis_deg=args.table_tilt_axis,
         model=cfg.virtual_model,
+        guide=guide,
     )
     with server:
         # the device clock runs `speed` times faster, so poll that much faster (wall clock): the
@@ -153,12 +165,15 @@ def run(args: argparse.Namespace) -> int:
             )
 
         moving = ", moving" if args.moving else ""
+        guided = ", guided" if guide is not None else ""
         return run_session(
             "demo",
             args,
             cfg,
             make_source,
-            identity=f"virtual Liberty ({args.object}{moving}, seed {args.seed}, x{args.speed:g})",
+            identity=f"virtual Liberty ({args.object}{moving}{guided}, seed {args.seed}, x{args.speed:g})",
+            guide=guide,
+            table_cm=DEMO_TABLE_CM,
         )
 
 

@@ -88,6 +88,12 @@ def add_parser(subparsers: Any) -> None:
         "offsets, with offsets from a simulated pivot calibration and with none, against the coils "
         "on the surface; and a table of pivot offset error against noise and rocking range",
     )
+    p.add_argument(
+        "--guided",
+        action="store_true",
+        help="also time the exploration to 80%% true coverage, the hand guided by the suggestions "
+        "against the unguided hand",
+    )
     p.add_argument("--json", action="store_true", help="print JSON instead of tables")
     p.add_argument("--no-progress", action="store_true", help="no progress on stderr")
     p.set_defaults(run=run)
@@ -122,6 +128,12 @@ def run(args: argparse.Namespace) -> int:
     sweep_out: dict[str, list[dict[str, object]]] = {}
     for factor, fcases in sweeps.items():
         sweep_out[factor] = sweep_summary(run_cases(fcases, cfg, step), factor)
+    from app import coverage_eval as ce
+
+    progress("coverage and surface", done / total)
+    cover = ce.coverage_rows(objects, args.seeds)
+    surface = ce.surface_rows(objects, args.seeds, args.seconds)
+    guided = ce.guided_rows(objects, args.seeds, progress=progress) if args.guided else []
     progress.done()
 
     if args.json:
@@ -140,6 +152,43 @@ def run(args: argparse.Namespace) -> int:
         }
         if sweep_out:
             doc["sweep"] = sweep_out
+        doc["coverage"] = [
+            {
+                "object": r.obj,
+                "seed": r.seed,
+                "times_s": list(r.times_s),
+                "estimated": list(r.estimated),
+                "estimated_table_known": list(r.estimated_table),
+                "truth": list(r.truth),
+            }
+            for r in cover
+        ]
+        doc["surface"] = [
+            {
+                "object": r.obj,
+                "seed": r.seed,
+                "seconds": r.seconds,
+                "chamfer_cm": r.chamfer_cm,
+                "f@0.5": r.f_score[0.5],
+                "f@1": r.f_score[1.0],
+                "area_cm2": r.area_cm2,
+                "extent_error_cm": [float(v) for v in r.extent_error_cm],
+                "map_extent_error_cm": [float(v) for v in r.map_extent_error_cm],
+            }
+            for r in surface
+        ]
+        if guided:
+            doc["guided"] = [
+                {
+                    "object": r.obj,
+                    "seed": r.seed,
+                    "target": r.target,
+                    "unguided_s": r.unguided_s,
+                    "guided_s": r.guided_s,
+                    "ratio": r.ratio,
+                }
+                for r in guided
+            ]
         print(json.dumps(doc, indent=2, allow_nan=True))
         return 0
     print(
@@ -149,6 +198,23 @@ def run(args: argparse.Namespace) -> int:
     )
     print()
     print(format_table(rows))
+    print()
+    print(
+        "coverage: share of the surface (without the face on the table) within 1 cm of a contact; "
+        "estimated from the contacts alone (the table at the lowest contacts, or the table's plane "
+        "known) against the truth"
+    )
+    print()
+    print(ce.format_coverage(cover))
+    print()
+    print(f"explored surface (mesh from the contacts) after {args.seconds:g} s against the true surface")
+    print()
+    print(ce.format_surface(surface))
+    if guided:
+        print()
+        print("guided exploration: seconds until 80% of the true surface is within 1 cm of a contact")
+        print()
+        print(ce.format_guided(guided))
     for factor, summary in sweep_out.items():
         print()
         print(

@@ -6,13 +6,17 @@ and write the exports (npz, PLY). The same model and intervals as a live session
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
+
 from app.config import ConfigError, ExperimentConfig, add_tip_offset_arg, load_config, with_tip_offsets
 from app.progress import StderrProgress
+from mapping.contacts import ContactSet
 from mapping.errors import MappingError
 from mapping.sensor_models import MODEL_NAMES
 
@@ -74,6 +78,12 @@ def add_parser(subparsers: Any) -> None:
         help="write occupied cell centres (tracker frame cm) with probability as PLY",
     )
     p.add_argument(
+        "--surface",
+        metavar="OUT.ply",
+        type=Path,
+        help="write the explored surface as a triangle mesh (PLY, tracker frame cm)",
+    )
+    p.add_argument(
         "--fuse-cloud",
         metavar="CLOUD",
         type=Path,
@@ -95,6 +105,7 @@ class MappedRecording:
     cfg: ExperimentConfig
     loaded: Any  # devices.io.csv.LoadedSamples
     mapper: IntervalMapper  # finished; its shape measured unless --no-shape
+    contacts: ContactSet  # every mapped sample (workspace frame), thinned as a session thins them
 
     @property
     def pmap(self) -> ProbabilisticMap:
@@ -150,14 +161,16 @@ def map_recording(
     reading = None if progress is None else (lambda f: progress("reading", f))
     loaded = load_samples(recording, progress=reading)
     mapper = IntervalMapper(cfg, make_backend(cfg, cloud=args.fuse_cloud), intervals=history)
+    contacts = ContactSet()
     batch = loaded.batch
     n = len(batch)
     for start in range(0, n, FEED_ROWS):
-        mapper.feed(batch.select(slice(start, min(n, start + FEED_ROWS))))  # type: ignore[arg-type]
+        step = mapper.feed(batch.select(slice(start, min(n, start + FEED_ROWS))))  # type: ignore[arg-type]
+        contacts.add(step.prepared.map_ws_cm)
         if progress is not None:
             progress("mapping", min(n, start + FEED_ROWS) / n)
-    mapper.finish(shape=not args.no_shape)
-    return MappedRecording(cfg, loaded, mapper)
+    contacts.add(mapper.finish(shape=not args.no_shape).prepared.map_ws_cm)
+    return MappedRecording(cfg, loaded, mapper, contacts)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -172,7 +185,7 @@ def run(args: argparse.Namespace) -> int:
             f"got {len(args.recordings)} recordings, expected one (add --table OUT.csv to map many)"
         )
     recording = args.recordings[0]
-    for out in (args.export, args.ply):
+    for out in (args.export, args.ply, args.surface):
         if out is not None and not (out.parent if str(out.parent) else Path(".")).is_dir():
             raise MappingError(f"cannot write {out}: directory {out.parent} does not exist")
     progress = StderrProgress(sys.stderr, "graspmap map", enabled=not args.no_progress)
@@ -181,8 +194,20 @@ def run(args: argparse.Namespace) -> int:
     progress.done()
     mapper, loaded = done.mapper, done.loaded
     lines = mapper.summary_lines(samples_read=loaded.rows, skipped_nonfinite=loaded.skipped_nonfinite)
+    from mapping.coverage import estimate
+
+    ws = mapper.workspace
+    # a workspace standing on a touched table knows where the table is: its bottom face
+    table = 0.0 if ws.placed_by == "table" else None
+    cover = estimate(done.contacts.points(), up=ws.up_ws, table_cm=table)
+    coverage = math.nan if cover is None else cover.coverage
+    if cover is not None:
+        hint = f"; next: {cover.suggestion.hint}" if cover.suggestion is not None else ""
+        lines.append(
+            f"explored: about {100.0 * coverage:.0f}% of the surface (estimated from the contacts){hint}"
+        )
     if args.export is not None:
-        mapper.export_npz(args.export, shape=not args.no_shape)
+        mapper.export_npz(args.export, shape=not args.no_shape, extra={"coverage": np.float64(coverage)})
         lines.append(f"wrote {args.export}")
     if args.ply is not None:
         from mapping.pointcloud import write_ply
@@ -192,5 +217,12 @@ def run(args: argparse.Namespace) -> int:
             args.ply, mapper.workspace.to_tracker(pmap.occupied_centres_ws_cm()), pmap.occupied_probability()
         )
         lines.append(f"wrote {args.ply}")
+    if args.surface is not None:
+        from mapping.pointcloud import write_mesh_ply
+        from mapping.surface import reconstruct
+
+        mesh = reconstruct(done.contacts.points(), thinned=True, up=ws.up_ws)
+        write_mesh_ply(args.surface, ws.to_tracker(mesh.vertices), mesh.triangles)
+        lines.append(f"wrote {args.surface} ({mesh.triangles.shape[0]} triangles, {mesh.area_cm2:.0f} cm^2)")
     print("\n".join(lines))
     return 0

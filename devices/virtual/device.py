@@ -21,6 +21,8 @@ from devices.errors import ConfigurationError
 from devices.virtual.glove import Glove, PivotMotion
 from devices.virtual.hand import (
     Exploration,
+    Guide,
+    GuidedExploration,
     ObjectMotion,
     euler_deg_to_matrix,
     exploration,
@@ -206,6 +208,7 @@ class VirtualLiberty:
         touch_table: bool = False,
         touch_station: int | None = None,
         touch_points: int = 5,
+        guide: Guide | None = None,
     ) -> None:
         if not (isinstance(speed, int | float) and math.isfinite(speed) and speed > 0):
             raise ConfigurationError(f"speed {speed!r}, expected a finite number > 0")
@@ -234,6 +237,9 @@ class VirtualLiberty:
         #: tracker_from_table (the tilted table and everything on it); identity when level
         self.table_rotation, self.table_translation_cm = tilt_pose(table_tilt_deg, table_tilt_axis_deg)
         self.table_tilt_deg = float(table_tilt_deg)
+        if guide is not None and isinstance(self.exploration, Exploration):
+            # the hand's strokes go where `guide` says (demo --guided)
+            self.exploration = GuidedExploration(self.exploration, guide)
         fingers = self.exploration.stations
         if reference_station is not None:
             if not 1 <= int(reference_station) <= 16 or int(reference_station) in fingers:

@@ -6,8 +6,10 @@ tracker frame of the object at rest, as at session start), so a moving object ch
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from collections.abc import Sequence
+import threading
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -380,3 +382,131 @@ def sample(
     pos = pos + rng.normal(0.0, noise_cm, size=pos.shape)
     n_st = len(ex.stations)
     return (np.repeat(t, n_st), np.tile(np.asarray(ex.stations, dtype=np.int64), n_t), pos.reshape(-1, 3))
+
+
+# --- the guided hand: strokes steered to where the experimenter is told to touch next
+#: What steers a guided hand: called with the session time (s) at which the hand is free for its
+#: next stroke, it returns (origin_cm (3,), direction (3,), size_cm) in the object frame (tracker cm
+#: of the object at rest) — "touch where this ray from that point meets the surface, a region about
+#: size_cm across" — or None to carry on unguided. Plain numbers: the devices never see the mapping
+#: code that makes the suggestion.
+Guide = Callable[[float], "tuple[Sequence[float], Sequence[float], float] | None"]
+
+#: A guided stroke sweeps across the suggested region along the contour's horizontal direction,
+#: over this many times the region's size (at least the minimum, at most once round).
+_SWEEP_PER_SIZE = 3.0
+_SWEEP_MIN_CM = 10.0
+_SWEEP_END_CM = 1.8
+#: Contour coordinates searched for the point nearest to the suggested ray.
+_AIM_S_STEPS = 64
+_AIM_THETA_STEPS = 96
+
+
+class GuidedExploration(Exploration):
+    """An exploration whose strokes, after the reach, go where `guide` says (see `Guide`).
+
+    Strokes are planned lazily, one patch at a time, when positions are asked for past the end of
+    the plan: the guide is asked at that moment for the latest suggestion, so the hand only ever uses
+    what was known before the stroke began. Without a suggestion the hand makes a horizontal sweep
+    at a random height, as the unguided hand does. Thread-safe (the virtual unit asks from its own
+    thread). The same seed and the same suggestions give the same paths.
+    """
+
+    def __init__(self, base: Exploration, guide: Guide) -> None:
+        for f in dataclasses.fields(base):
+            object.__setattr__(self, f.name, getattr(base, f.name))
+        object.__setattr__(self, "guide", guide)
+        object.__setattr__(self, "_rng", np.random.default_rng([int(base.seed), 17]))
+        object.__setattr__(self, "_lock", threading.Lock())
+        object.__setattr__(self, "_plan_t", [float(base.knot_t_s[0])])
+        object.__setattr__(self, "_plan_s", [float(base.knot_s_cm[0])])
+        object.__setattr__(self, "_plan_th", [float(base.knot_theta[0])])
+        object.__setattr__(self, "guided_strokes", 0)
+        self._commit()
+
+    def _commit(self) -> None:
+        object.__setattr__(self, "knot_t_s", np.asarray(self._plan_t))
+        object.__setattr__(self, "knot_s_cm", np.asarray(self._plan_s))
+        object.__setattr__(self, "knot_theta", np.asarray(self._plan_th))
+
+    def _radius_at(self, s: float) -> float:
+        p = self.obj.surface_at(np.array(s), np.array(0.0))
+        c = self.obj.base_centre_cm
+        return max(float(math.hypot(p[0] - c[0], p[1] - c[1])), 1.5)
+
+    def _go(self, s: float, th: float, speed: float) -> None:
+        """Append a knot at (s, th), reached at `speed` cm/s along the contour (plus a pause)."""
+        s0, th0 = self._plan_s[-1], self._plan_th[-1]
+        s = float(np.clip(s, 0.0, self.obj.contour_length_cm))
+        dist = math.hypot(s - s0, (th - th0) * self._radius_at(0.5 * (s + s0)))
+        if dist < 1e-6:
+            return
+        self._plan_t.append(self._plan_t[-1] + dist / speed + 0.25)
+        self._plan_s.append(s)
+        self._plan_th.append(float(th))
+
+    def _aim(self, origin: np.ndarray, direction: np.ndarray) -> tuple[float, float]:
+        """Contour coordinates (s, theta) of the surface point nearest to the ray origin + t d."""
+        s = np.linspace(0.0, self.obj.contour_length_cm, _AIM_S_STEPS)
+        th = np.linspace(0.0, 2.0 * math.pi, _AIM_THETA_STEPS, endpoint=False)
+        ss, tt = np.meshgrid(s, th, indexing="ij")
+        p = self.obj.surface_at(ss, tt) - origin
+        along = np.maximum(p @ direction, 0.0)
+        off = np.linalg.norm(p - along[..., None] * direction, axis=-1)
+        i, j = np.unravel_index(int(np.argmin(off)), off.shape)
+        return float(s[i]), float(th[j])
+
+    def _plan_next(self) -> None:
+        """One more stroke: a guided patch, or a random horizontal sweep without a suggestion."""
+        rng = self._rng
+        th_cur = self._plan_th[-1]
+        hint = self.guide(self._plan_t[-1])
+        if hint is None:
+            s_new = float(self.obj.side_length_cm * (0.06 + 0.88 * rng.beta(2.2, 2.2)))
+            self._go(s_new, th_cur, rng.uniform(5.0, 9.0))
+            dth = float(rng.choice([-1.0, 1.0]) * rng.uniform(0.5 * math.pi, 2.0 * math.pi))
+            self._go(s_new, th_cur + dth, rng.uniform(6.0, 11.0))
+            return
+        origin = np.asarray(hint[0], dtype=np.float64).reshape(3)
+        direction = np.asarray(hint[1], dtype=np.float64).reshape(3)
+        size = float(hint[2]) if len(hint) > 2 else 0.0
+        norm = float(np.linalg.norm(direction))
+        if not (norm > 0 and np.all(np.isfinite(origin)) and math.isfinite(size)):
+            raise ConfigurationError(f"guide gave {hint!r}, expected (origin (3,), direction (3,), size_cm)")
+        s_t, th_t = self._aim(origin, direction / norm)
+        # keep the sweep clear of the contour's ends so that all three fingers, side by side
+        # along it, land in the region (a sweep at the very top centre would be a point)
+        s_t = float(np.clip(s_t, _SWEEP_END_CM, self.obj.contour_length_cm - _SWEEP_END_CM))
+        th_t += 2.0 * math.pi * round((th_cur - th_t) / (2.0 * math.pi))  # the nearer way round
+        radius = self._radius_at(s_t)
+        arc = min(max(_SWEEP_PER_SIZE * size, _SWEEP_MIN_CM), 2.0 * math.pi * radius)
+        half = 0.5 * arc / radius
+        # from the nearer end of the sweep across the region to the other end
+        sign = 1.0 if th_cur <= th_t else -1.0
+        self._go(s_t, th_t - sign * half, rng.uniform(5.0, 9.0))
+        self._go(s_t, th_t + sign * half, rng.uniform(6.0, 11.0))
+        object.__setattr__(self, "guided_strokes", self.guided_strokes + 1)
+
+    def _hand_coords(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        with self._lock:
+            t_max = float(np.max(t)) if t.size else 0.0
+            grew = False
+            while self._plan_t[-1] <= t_max or len(self._plan_t) < 2:
+                n = len(self._plan_t)
+                self._plan_next()
+                if len(self._plan_t) == n:  # a stroke of no length: wait a moment in place
+                    self._plan_t.append(self._plan_t[-1] + 0.5)
+                    self._plan_s.append(self._plan_s[-1])
+                    self._plan_th.append(self._plan_th[-1])
+                grew = True
+            if grew:
+                self._commit()
+            return super()._hand_coords(t)
+
+
+def guided_exploration(
+    obj: KnownObject | str, guide: Guide, *, seed: int = 0, stations: Sequence[int] = (1, 2, 3)
+) -> GuidedExploration:
+    """The exploration of `obj` with the same reach as `exploration(obj, seed=seed)`, then strokes
+    steered by `guide`."""
+    return GuidedExploration(exploration(obj, seed=seed, stations=stations), guide)

@@ -1,0 +1,184 @@
+"""What a session tells the experimenter about the exploration itself: the share of the surface
+touched, where to touch next, and the explored surface as a mesh — with the throttles that keep
+them from slowing the mapping loop.
+
+Pure bookkeeping around `mapping.contacts`, `mapping.coverage` and `mapping.surface`; the streamer
+draws the results and the virtual hand can be steered by `SharedSuggestion`.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from mapping.contacts import ContactSet
+from mapping.coverage import CoverageEstimate, estimate
+from mapping.surface import SurfaceMesh, reconstruct
+from mapping.workspace import Workspace
+
+#: The coverage estimate (about 0.1-0.3 s) takes at most this share of the mapping loop's wall time.
+COVERAGE_MAX_LOAD = 0.15
+#: The surface mesh is rebuilt every this many device seconds, within SURFACE_MAX_LOAD of the wall
+#: time (1-2 s on a 90 s exploration).
+SURFACE_PERIOD_S = 10.0
+SURFACE_MAX_LOAD = 0.1
+
+
+class SharedSuggestion:
+    """The latest suggestion, shared between the mapping loop (which sets it) and a guided virtual
+    hand (which calls it, from the unit's thread, as a `devices.virtual.hand.Guide`)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._value: tuple[tuple[float, ...], tuple[float, ...], float] | None = None
+        self.asked = 0
+
+    def set(
+        self, origin_cm: Sequence[float] | None, direction: Sequence[float] | None, size_cm: float = 0.0
+    ) -> None:
+        """Store a ray (object frame = tracker frame at session start, cm) to a region about
+        `size_cm` across, or clear it (None)."""
+        with self._lock:
+            if origin_cm is None or direction is None:
+                self._value = None
+            else:
+                ray = (tuple(float(v) for v in origin_cm), tuple(float(v) for v in direction))
+                self._value = (*ray, float(size_cm))
+
+    def publish(self, est: CoverageEstimate | None, workspace: Workspace | None = None) -> None:
+        """The suggestion of an estimate (or none); an estimate made in `workspace` coordinates is
+        handed on in the tracker frame, the frame of the virtual hand."""
+        if est is None or est.suggestion is None:
+            self.set(None, None)
+            return
+        sug = est.suggestion
+        origin, direction = est.centre_cm, sug.direction
+        if workspace is not None:
+            origin = workspace.to_tracker(origin)[0]
+            direction = workspace.rotation @ direction
+        self.set(origin, direction, math.sqrt(max(sug.area_cm2, 0.0)))
+
+    def __call__(self, t_s: float) -> tuple[tuple[float, ...], tuple[float, ...], float] | None:
+        with self._lock:
+            self.asked += 1
+            return self._value
+
+
+@dataclass(frozen=True)
+class CoverageUpdate:
+    """What changed at one map update: a new estimate and/or a new surface (None: not recomputed)."""
+
+    estimate: CoverageEstimate | None
+    surface: SurfaceMesh | None
+
+
+class LiveCoverage:
+    """Contacts of a session (workspace frame cm, as the map takes them) and, at map updates, the
+    coverage estimate and the surface mesh (same frame), each recomputed when due.
+
+    surface: build the mesh at all (when streaming, or for `--surface`); guide: where to publish each
+    suggestion (for `demo --guided`); table_cm: the table's height along the tracker's up (-Z) when it
+    is known, as in the virtual scene (a workspace placed on a touched table knows its own: its
+    bottom face). `place(workspace)` says where the workspace frame is (default: axis-aligned at 0).
+    """
+
+    def __init__(
+        self,
+        *,
+        surface: bool = True,
+        surface_period_s: float = SURFACE_PERIOD_S,
+        guide: SharedSuggestion | None = None,
+        table_cm: float | None = None,
+    ) -> None:
+        self.contacts = ContactSet()
+        self.want_surface = bool(surface)
+        self.surface_period_s = float(surface_period_s)
+        self.guide = guide
+        self.table_cm = table_cm
+        self.workspace: Workspace | None = None
+        self.estimate: CoverageEstimate | None = None
+        self.surface: SurfaceMesh | None = None
+        self._est_cost_s = 0.0
+        self._est_wall = -math.inf
+        self._est_samples = -1
+        self._surf_cost_s = 0.0
+        self._surf_wall = -math.inf
+        self._surf_t = -math.inf
+        self._surf_samples = -1
+
+    def place(self, workspace: Workspace) -> None:
+        """The workspace whose frame the contacts are given in."""
+        self.workspace = workspace
+
+    @property
+    def up(self) -> np.ndarray:
+        """(3,) up in the contacts' frame."""
+        return np.array([0.0, 0.0, -1.0]) if self.workspace is None else self.workspace.up_ws
+
+    @property
+    def table_ws_cm(self) -> float | None:
+        """The table's height along `up` in the contacts' frame, when it is known."""
+        ws = self.workspace
+        if ws is not None and ws.placed_by == "table":
+            return 0.0  # the cube stands on the touched table
+        if self.table_cm is None:
+            return None
+        corner = np.zeros(3) if ws is None else ws.corner_cm
+        up_tracker = np.array([0.0, 0.0, -1.0]) if ws is None else ws.up_tracker
+        return float(self.table_cm - corner @ up_tracker)
+
+    def add(self, xyz_ws_cm: np.ndarray) -> None:
+        """Mapped samples (N, 3), workspace cm."""
+        self.contacts.add(xyz_ws_cm)
+
+    @property
+    def coverage(self) -> float:
+        """The latest estimated share explored (NaN before the first estimate)."""
+        return math.nan if self.estimate is None else self.estimate.coverage
+
+    @property
+    def hint(self) -> str:
+        """The latest suggestion in words ("" when there is none)."""
+        est = self.estimate
+        return "" if est is None or est.suggestion is None else est.suggestion.hint
+
+    def at_update(self, t_s: float, *, final: bool = False) -> CoverageUpdate:
+        """Recompute what is due at an update at device time `t_s` (everything at the final one)."""
+        n = self.contacts.samples
+        now = time.monotonic()
+        new_est = None
+        est_due = final or now - self._est_wall >= self._est_cost_s / COVERAGE_MAX_LOAD
+        if est_due and n != self._est_samples and len(self.contacts):
+            self._est_wall = now
+            self._est_samples = n
+            new_est = estimate(self.contacts.points(), up=self.up, table_cm=self.table_ws_cm)
+            self._est_cost_s = time.monotonic() - now
+            self.estimate = new_est
+            self._publish(new_est)
+        new_surf = None
+        if self.want_surface and n != self._surf_samples and len(self.contacts):
+            now = time.monotonic()
+            wall_gap = self._surf_cost_s / SURFACE_MAX_LOAD
+            due = t_s - self._surf_t >= self.surface_period_s - 1e-9 and now - self._surf_wall >= wall_gap
+            if final or due:
+                self._surf_t, self._surf_wall, self._surf_samples = t_s, now, n
+                new_surf = reconstruct(self.contacts.points(), thinned=True, up=self.up)
+                self._surf_cost_s = time.monotonic() - now
+                self.surface = new_surf
+        return CoverageUpdate(new_est, new_surf)
+
+    def _publish(self, est: CoverageEstimate | None) -> None:
+        if self.guide is not None:
+            self.guide.publish(est, self.workspace)
+
+    def final_surface(self) -> SurfaceMesh:
+        """The surface of every contact (built now if the last update did not build it)."""
+        if self.surface is None or self._surf_samples != self.contacts.samples:
+            self.surface = reconstruct(self.contacts.points(), thinned=True, up=self.up)
+            self._surf_samples = self.contacts.samples
+        return self.surface

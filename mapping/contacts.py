@@ -1,0 +1,107 @@
+"""The contact points of an exploration, thinned to one mean point per small voxel so that an hour of
+samples costs what the touched surface costs; with the stray filter that leaves out the reach.
+
+Pure numpy/scipy. Points are (N, 3) float cm in whatever frame the caller uses (the tracker frame in
+graspmap), the same frame for every `add`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from mapping.errors import MappingError
+
+#: Side (cm) of the voxels that thin the contacts: well below the 1 cm of the coverage truth and the
+#: tracker noise (0.2 cm), so thinning moves no contact by more than the noise does.
+CONTACT_VOXEL_CM = 0.25
+#: A contact is kept when at least this many other thinned contacts lie within `STRAY_RADIUS_CM`:
+#: a fingertip sliding over a surface leaves a dense trail, the reach through the air a sparse one.
+STRAY_MIN_NEIGHBOURS = 6
+STRAY_RADIUS_CM = 1.0
+
+# voxel keys pack (i, j, k) offsets into one int64: 21 bits each, +-2**20 voxels (+-2.6 km at 0.25 cm)
+_BITS = 21
+_OFFSET = 1 << (_BITS - 1)
+
+
+def _keys(ijk: np.ndarray) -> np.ndarray:
+    v = ijk.astype(np.int64) + _OFFSET
+    return (v[:, 0] << (2 * _BITS)) | (v[:, 1] << _BITS) | v[:, 2]
+
+
+class ContactSet:
+    """Contact points thinned to voxels of `voxel_cm`: per voxel the sum and count of its points.
+
+    `add` is incremental and order-independent (sums of float64 in sorted voxel order are not, in
+    general, bit-exact across splits; the means agree to rounding, which nothing here depends on).
+    """
+
+    def __init__(self, voxel_cm: float = CONTACT_VOXEL_CM) -> None:
+        if not voxel_cm > 0:
+            raise MappingError(f"contact voxel is {voxel_cm} cm, expected > 0")
+        self.voxel_cm = float(voxel_cm)
+        self._keys = np.zeros(0, dtype=np.int64)  # sorted
+        self._sum = np.zeros((0, 3))
+        self._count = np.zeros(0, dtype=np.int64)
+        self.samples = 0  # points added (finite)
+
+    def __len__(self) -> int:
+        return int(self._keys.size)
+
+    def add(self, points_cm: np.ndarray) -> None:
+        """Add (N, 3) points (cm); non-finite rows are ignored."""
+        p = np.asarray(points_cm, dtype=np.float64).reshape(-1, 3)
+        p = p[np.all(np.isfinite(p), axis=1)]
+        if p.shape[0] == 0:
+            return
+        self.samples += int(p.shape[0])
+        keys = _keys(np.floor(p / self.voxel_cm).astype(np.int64))
+        uk, inv = np.unique(keys, return_inverse=True)
+        s = np.zeros((uk.size, 3))
+        np.add.at(s, inv, p)
+        c = np.bincount(inv, minlength=uk.size).astype(np.int64)
+        pos = np.searchsorted(self._keys, uk)
+        hit = pos < self._keys.size
+        hit[hit] = self._keys[pos[hit]] == uk[hit]
+        self._sum[pos[hit]] += s[hit]
+        self._count[pos[hit]] += c[hit]
+        new = ~hit
+        if new.any():
+            keys_all = np.concatenate([self._keys, uk[new]])
+            order = np.argsort(keys_all, kind="stable")
+            self._keys = keys_all[order]
+            self._sum = np.concatenate([self._sum, s[new]])[order]
+            self._count = np.concatenate([self._count, c[new]])[order]
+
+    def points(self) -> np.ndarray:
+        """(M, 3) mean point of each voxel, cm."""
+        return self._sum / np.maximum(self._count, 1)[:, None]
+
+    def counts(self) -> np.ndarray:
+        """(M,) points per voxel."""
+        return self._count.copy()
+
+    def kept(
+        self, min_neighbours: int = STRAY_MIN_NEIGHBOURS, radius_cm: float = STRAY_RADIUS_CM
+    ) -> np.ndarray:
+        """(M,) bool: the voxels with at least `min_neighbours` other voxels within `radius_cm`."""
+        return kept_mask(self.points(), min_neighbours, radius_cm)
+
+
+def kept_mask(
+    points_cm: np.ndarray, min_neighbours: int = STRAY_MIN_NEIGHBOURS, radius_cm: float = STRAY_RADIUS_CM
+) -> np.ndarray:
+    """(N,) bool: points with at least `min_neighbours` others within `radius_cm` (the stray filter)."""
+    p = np.asarray(points_cm, dtype=np.float64).reshape(-1, 3)
+    if p.shape[0] == 0:
+        return np.zeros(0, dtype=bool)
+    n = cKDTree(p).query_ball_point(p, radius_cm, return_length=True)
+    return np.asarray(n, dtype=np.int64) - 1 >= min_neighbours
+
+
+def thin(points_cm: np.ndarray, voxel_cm: float = CONTACT_VOXEL_CM) -> np.ndarray:
+    """(M, 3) voxel means of (N, 3) points: `ContactSet` in one call."""
+    cs = ContactSet(voxel_cm)
+    cs.add(points_cm)
+    return cs.points()

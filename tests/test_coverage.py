@@ -1,0 +1,153 @@
+"""Coverage estimate (no ground truth), the suggestion of where to touch next, and its plain words;
+the contact thinning and stray filter they stand on; the judged against the virtual objects' truth."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from app.coverage_eval import coverage_rows
+from mapping.contacts import ContactSet, kept_mask, thin
+from mapping.coverage import (
+    UP_TRACKER,
+    estimate,
+    hint_words,
+    resample,
+    shell_colours,
+    true_coverage,
+)
+from mapping.errors import MappingError
+from mapping.spherical import shell_mesh
+
+CENTRE = np.array([30.0, 0.0, -5.0])  # a 5 cm ball resting on the table z = 0 (up is -Z)
+
+
+def _ball(n: int, rng: np.random.Generator, keep=lambda v: np.ones(len(v), bool)) -> np.ndarray:
+    v = rng.normal(size=(n * 4, 3))
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    v = v[keep(v)][:n]
+    return CENTRE + 5.0 * v + rng.normal(0.0, 0.1, size=v.shape)
+
+
+def test_contact_set_thins_to_voxel_means_whatever_the_split() -> None:
+    rng = np.random.default_rng(0)
+    p = rng.uniform(0.0, 3.0, size=(5000, 3))
+    one = ContactSet(0.25)
+    one.add(p)
+    parts = ContactSet(0.25)
+    for chunk in np.array_split(p, 7):
+        parts.add(chunk)
+    parts.add(np.full((3, 3), np.nan))  # ignored
+    assert len(one) == len(parts) <= 12**3
+    assert one.samples == parts.samples == 5000
+    np.testing.assert_allclose(one.points(), parts.points(), atol=1e-12)
+    assert one.counts().sum() == 5000
+    # every mean lies in its own voxel
+    ijk = np.floor(one.points() / 0.25)
+    assert len(np.unique(ijk, axis=0)) == len(one)
+
+
+def test_the_stray_filter_drops_a_sparse_trail_and_keeps_a_touched_surface() -> None:
+    rng = np.random.default_rng(1)
+    surface = thin(_ball(4000, rng))
+    trail = np.linspace([60.0, 0.0, -20.0], [45.0, 0.0, -5.0], 12)  # the reach: 1.4 cm apart
+    keep = kept_mask(np.vstack([surface, trail]))
+    assert keep[: len(surface)].mean() > 0.99
+    assert not keep[len(surface) :].any()
+
+
+def test_a_ball_touched_all_over_is_explored_and_nothing_is_suggested() -> None:
+    rng = np.random.default_rng(2)
+    est = estimate(thin(_ball(20000, rng)))
+    assert est is not None
+    assert est.coverage > 0.97
+    assert est.suggestion is None
+    # the bottom of the ball, where it rests on the table, is out of reach and not counted
+    pts = est.points_cm()
+    assert not est.reachable[(pts @ np.array(UP_TRACKER)) - est.floor_cm < 0.3].any()
+    assert 0.8 * 4 * math.pi * 25 < est.surface_cm2 < 1.1 * 4 * math.pi * 25
+
+
+def test_the_untouched_top_is_unexplored_and_suggested_without_ground_truth() -> None:
+    rng = np.random.default_rng(3)
+    # everything below 40 degrees under the top (up is -Z: the top is v_z = -1)
+    contacts = thin(_ball(15000, rng, keep=lambda v: v[:, 2] > -0.75))
+    est = estimate(contacts)
+    assert est is not None
+    # the cap above v_z = -0.75, less the 1 cm rim within touch of the contacts below it
+    half_angle = math.acos(0.75) - 1.0 / 5.0
+    cap_share = (1 - math.cos(half_angle)) / 2
+    assert est.coverage == pytest.approx(1 - cap_share, abs=0.03)
+    sug = est.suggestion
+    assert sug is not None
+    assert sug.direction @ np.array(UP_TRACKER) > 0.9  # straight up
+    assert sug.hint == "the top"
+    assert sug.share == pytest.approx(cap_share, abs=0.03)
+    # the shell colours: one per vertex of the shell mesh, explored green below, unexplored above
+    coarse = resample(est, 24, 48)
+    verts, _ = shell_mesh(coarse.radius_cm, coarse.theta, coarse.phi)
+    colours = shell_colours(coarse)
+    assert colours.shape == (verts.shape[0], 4)
+    assert (colours[: 48 * 24].reshape(24, 48, 4)[-1] != colours[: 48 * 24].reshape(24, 48, 4)[12]).any()
+
+
+def test_the_suggestion_never_points_through_the_table() -> None:
+    rng = np.random.default_rng(4)
+    # a box 8 x 12 x 6 cm on the table, its sides touched only on their upper half, top untouched
+    pts = []
+    for _ in range(6000):
+        face = rng.integers(4)
+        u, w = rng.uniform(-1, 1), rng.uniform(0.5, 1.0)
+        x = [(-4, 6 * u), (4, 6 * u), (4 * u, -6), (4 * u, 6)][face]
+        pts.append([30 + x[0], x[1], -6 * w])
+    est = estimate(thin(np.array(pts) + rng.normal(0, 0.1, (6000, 3))), table_cm=0.0)
+    assert est is not None and est.suggestion is not None
+    up = np.array(UP_TRACKER)
+    # the target is on the object above the table and the arrow from the centre stays above it
+    assert est.suggestion.target_cm @ up > 0.0
+    assert est.centre_cm @ up > 0.0
+    # the lower halves of the sides are counted as unexplored surface
+    assert est.coverage < 0.75
+
+
+@pytest.mark.parametrize(
+    ("offset", "share", "words"),
+    [
+        ((0.0, 0.0, -1.0), 1.0, "the top"),
+        ((0.3, -1.0, -2.0), 0.95, "the top, facing -Y"),
+        ((1.0, 0.05, 0.0), 0.5, "the middle, facing +X"),
+        ((1.0, 0.9, 0.3), 0.2, "the lower part, facing +X and +Y"),
+        ((-1.0, 0.0, 0.5), 0.05, "the base, facing -X"),
+        ((0.0, 1.0, -0.2), 0.7, "the upper part, facing +Y"),
+    ],
+)
+def test_hints_in_plain_words(offset: tuple[float, float, float], share: float, words: str) -> None:
+    assert hint_words(np.array(offset), UP_TRACKER, share) == words
+
+
+def test_bad_inputs_are_refused_with_the_value() -> None:
+    with pytest.raises(MappingError, match="touch distance"):
+        estimate(np.zeros((50, 3)), touch_cm=0.0)
+    with pytest.raises(MappingError, match="no length"):
+        hint_words(np.zeros(3))
+    assert estimate(np.zeros((5, 3))) is None  # too few contacts: no estimate yet
+    with pytest.raises(MappingError, match="true surface"):
+        true_coverage(np.zeros((0, 3)), np.zeros((3, 3)))
+
+
+def test_true_coverage_counts_surface_within_the_touch_distance() -> None:
+    surface = np.array([[0.0, 0, 0], [5.0, 0, 0], [10.0, 0, 0], [20.0, 0, 0]])
+    contacts = np.array([[0.5, 0, 0], [9.2, 0.3, 0]])
+    assert true_coverage(surface, contacts) == pytest.approx(0.5)
+    assert true_coverage(surface, np.zeros((0, 3))) == 0.0
+
+
+@pytest.mark.slow
+def test_the_estimate_is_within_ten_points_of_the_truth_on_every_virtual_object() -> None:
+    rows = coverage_rows(["bottle", "mug", "box", "sphere", "cylinder"], seeds=1)
+    for r in rows:
+        assert r.worst_points() <= 10.0, (r.obj, r.estimated, r.truth)
+        assert r.worst_points(table=True) <= 10.0, (r.obj, r.estimated_table, r.truth)
+        assert all(0.0 <= v <= 1.0 for v in r.estimated + r.truth)

@@ -1,0 +1,99 @@
+"""The guided virtual hand, and the coverage, suggestion and surface of real sessions: `demo --guided`
+through the driver and the virtual Liberty, `map --surface`, the export and the .rrd."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rerun.chunk import RrdReader
+
+from app.cli import main
+from app.coverage_view import SharedSuggestion
+from devices.errors import ConfigurationError
+from devices.virtual.device import VirtualLiberty
+from devices.virtual.hand import GuidedExploration, exploration, guided_exploration
+from devices.virtual.objects import get_object
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _top_guide(t_s: float) -> tuple[tuple[float, float, float], tuple[float, float, float], float]:
+    return (30.0, 0.0, -5.0), (0.0, 0.0, -1.0), 6.0  # from the mug's middle, straight up
+
+
+def test_a_guided_hand_goes_where_it_is_told() -> None:
+    ex = guided_exploration("mug", _top_guide, seed=0)
+    t = np.arange(60, 300) / 15.0  # 4-20 s, after the reach
+    heights = -ex.positions_object_cm(t)[..., 2]
+    assert np.mean(heights > 8.5) > 0.8  # on the top (the mug is 10 cm tall)
+    free = exploration("mug", seed=0)
+    assert np.mean(-free.positions_object_cm(t)[..., 2] > 8.5) < 0.4
+    assert ex.guided_strokes > 0
+    # the reach is the unguided one; contact as before
+    early = np.arange(0, 30) / 15.0
+    np.testing.assert_allclose(ex.positions_object_cm(early), free.positions_object_cm(early))
+    assert (ex.in_contact(t)).all()
+
+
+def test_the_same_suggestions_give_the_same_paths_and_none_means_unguided_strokes() -> None:
+    t = np.arange(0, 600) / 15.0
+    a = guided_exploration("box", _top_guide, seed=3).positions_object_cm(t)
+    b = guided_exploration("box", _top_guide, seed=3).positions_object_cm(t)
+    np.testing.assert_array_equal(a, b)
+    lazy = guided_exploration("box", lambda t_s: None, seed=3)
+    p = lazy.positions_object_cm(t)
+    assert np.isfinite(p).all() and lazy.guided_strokes == 0
+    # the fingertips stay on the surface
+    d = get_object("box").signed_distance(p[t >= 3.0].reshape(-1, 3))
+    assert np.abs(d).max() < 1e-6
+
+
+def test_a_bad_suggestion_is_refused_and_the_device_takes_a_guide() -> None:
+    ex = guided_exploration("sphere", lambda t_s: ((30.0, 0.0, math.nan), (0.0, 0.0, 1.0), 1.0))
+    with pytest.raises(ConfigurationError, match="guide gave"):
+        ex.positions_object_cm(np.array([10.0]))
+    shared = SharedSuggestion()
+    unit = VirtualLiberty("sphere", guide=shared)
+    assert isinstance(unit.exploration, GuidedExploration)
+    unit.exploration.positions_object_cm(np.array([20.0]))
+    assert shared.asked > 0
+
+
+@pytest.mark.slow
+def test_demo_guided_streams_coverage_suggestion_and_surface(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    rrd, npz, ply = tmp_path / "g.rrd", tmp_path / "g.npz", tmp_path / "g.ply"
+    args = ["demo", "--object", "mug", "--guided", "--speed", "6", "--seconds", "20", "--no-progress"]
+    args += ["--save", str(rrd), "--export", str(npz), "--surface", str(ply), "--record", str(tmp_path / "s")]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "guided" in out and "explored: about" in out and f"surface: {ply}" in out
+    with np.load(npz) as z:
+        assert 0.2 < float(z["coverage"]) <= 1.0
+    head = ply.read_bytes()[:400].decode(errors="replace")
+    n_faces = int(head.split("element face ")[1].split()[0])
+    assert n_faces > 1000
+    paths: dict[str, int] = {}
+    for ch in RrdReader(rrd).stream():
+        paths[ch.entity_path] = paths.get(ch.entity_path, 0) + ch.num_rows
+    for entity in ("/plots/coverage", "/object/coverage", "/object/next", "/object/surface"):
+        assert paths.get(entity, 0) >= 1, entity
+
+
+def test_map_writes_the_surface_and_the_coverage(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    sample = ROOT / "recordings" / "sample-bottle-90s"
+    npz, ply = tmp_path / "m.npz", tmp_path / "m.ply"
+    assert (
+        main(["map", str(sample), "--export", str(npz), "--surface", str(ply), "--no-progress", "--no-shape"])
+        == 0
+    )
+    out = capsys.readouterr().out
+    assert "explored: about" in out and f"wrote {ply}" in out
+    with np.load(npz) as z:
+        assert 0.7 < float(z["coverage"]) <= 1.0
+    assert b"element face" in ply.read_bytes()[:400]
+    assert main(["map", str(sample), "--surface", str(tmp_path / "no" / "m.ply"), "--no-progress"]) == 2
