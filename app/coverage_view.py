@@ -108,7 +108,7 @@ class LiveCoverage:
         self._est_samples = -1
         self._surf_cost_s = 0.0
         self._surf_wall = -math.inf
-        self._surf_t = -math.inf
+        self._surf_t = 0.0  # the first mesh after one period: early contacts make little of a surface
         self._surf_samples = -1
 
     def place(self, workspace: Workspace) -> None:
