@@ -82,6 +82,9 @@ TABLE_THICKNESS_CM = 0.3
 COVERAGE_N_THETA = 24
 COVERAGE_N_PHI = 48
 COVERAGE_SHELL_OUT_CM = 0.6
+COVERAGE_DOT_CM = 0.22
+#: Where the coverage view's camera starts (object frame, cm).
+COVERAGE_EYE_CM = [-26.0, -18.0, -6.0]
 #: Colours: the suggestion arrow, the explored surface mesh.
 NEXT_RGBA = [250, 90, 20, 255]
 SURFACE_RGBA = [150, 185, 215, 255]
@@ -650,14 +653,15 @@ class RerunStreamer:
         if not np.all(np.isfinite(c_ws)):
             return
         coarse = resample(est, COVERAGE_N_THETA, COVERAGE_N_PHI)
-        # drawn a little outside the estimated surface so that the surface mesh shows through
-        verts, tris = shell_mesh(coarse.radius_cm + COVERAGE_SHELL_OUT_CM, coarse.theta, coarse.phi)
+        # a shell of dots a little outside the estimated surface, so that the surface mesh and the
+        # arrow show through it (the viewer draws meshes opaque)
+        verts, _ = shell_mesh(coarse.radius_cm + COVERAGE_SHELL_OUT_CM, coarse.theta, coarse.phi)
         rec.log(
             OBJECT_COVERAGE,
-            rr.Mesh3D(
-                vertex_positions=(verts + (coarse.centre_cm - c_ws)).astype(np.float32),
-                triangle_indices=tris,
-                vertex_colors=shell_colours(coarse),
+            rr.Points3D(
+                (verts + (coarse.centre_cm - c_ws)).astype(np.float32),
+                colors=shell_colours(coarse),
+                radii=[COVERAGE_DOT_CM],
             ),
         )
         sug = est.suggestion
@@ -673,7 +677,7 @@ class RerunStreamer:
                     origins=[[0.0, 0.0, 0.0]],
                     vectors=[sug.target_cm - c_ws],
                     colors=[NEXT_RGBA],
-                    radii=[0.25],
+                    radii=[0.4],
                     labels=[label],
                     show_labels=True,
                 ),
@@ -798,6 +802,10 @@ def make_blueprint(
                     rrb.Spatial3DView(
                         name="coverage (where to touch next)",
                         origin=f"/{OBJECT}",
+                        # from the front, a little above (up is -Z), far enough to see a 30 cm bottle
+                        eye_controls=rrb.EyeControls3D(
+                            position=COVERAGE_EYE_CM, look_target=[0.0, 0.0, 0.0], eye_up=[0.0, 0.0, -1.0]
+                        ),
                         contents=["$origin", f"/{OBJECT_SURFACE}", f"/{OBJECT_COVERAGE}", f"/{OBJECT_NEXT}"],
                     ),
                     rrb.Spatial3DView(
@@ -822,7 +830,7 @@ def make_blueprint(
                 rrb.TimeSeriesView(name="occupied cells", origin=f"/{PLOT_OCCUPIED}"),
                 rrb.TimeSeriesView(name="samples mapped", origin=f"/{PLOT_SAMPLES}"),
                 rrb.TimeSeriesView(name="centroid (workspace cm)", origin=f"/{PLOT_CENTROID}"),
-                row_shares=[3, 1, 1, 1, 1, 1],
+                row_shares=[6, 2, 1, 1, 1, 1],
             ),
             column_shares=[3, 2],
         ),

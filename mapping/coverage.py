@@ -413,9 +413,9 @@ def _with_suggestion(est: CoverageEstimate) -> CoverageEstimate:
 
 
 #: Shell colours (RGBA): explored, unexplored, out of reach (on the table).
-EXPLORED_RGBA = (70, 190, 110, 110)
-UNEXPLORED_RGBA = (240, 120, 40, 170)
-UNREACHABLE_RGBA = (150, 150, 150, 60)
+EXPLORED_RGBA = (60, 180, 100, 255)
+UNEXPLORED_RGBA = (245, 110, 30, 255)
+UNREACHABLE_RGBA = (170, 170, 170, 255)
 
 
 def shell_colours(est: CoverageEstimate) -> np.ndarray:
