@@ -11,7 +11,8 @@ from collections.abc import Mapping
 import numpy as np
 
 from mapping.errors import MappingError
-from mapping.grid import GridSpec, ProbabilisticMap, UpdateStats, logit, to_q
+from mapping.grid import GridSpec, ProbabilisticMap, UpdateStats
+from mapping.logodds import logit, to_q
 from mapping.sensor_models import DecayModel, SensorModel
 
 #: Source name of a depth-camera point cloud.
@@ -103,8 +104,7 @@ class FusedMap:
         if p.ndim != 2 or p.shape[1] != 3:
             raise MappingError(f"points of source {source!r} have shape {p.shape}, expected (N, 3)")
         ws = p - self.spec.origin
-        with np.errstate(invalid="ignore"):
-            inside = ((ws >= 0.0) & (ws < self.spec.side_cm)).all(axis=1)
+        inside = self.spec.inside(self.spec.containing(ws)[1])  # the map's rule, to the last bit
         finite = np.isfinite(p).all(axis=1)
         used = int(np.count_nonzero(inside))
         nonfinite = int(np.count_nonzero(~finite))

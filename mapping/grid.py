@@ -6,21 +6,32 @@ Log-odds are fixed-point int64 so updates are exact sums: bit-identical whatever
 from __future__ import annotations
 
 import contextlib
-import math
 import mmap
-from dataclasses import dataclass
 from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
 from mapping.errors import MappingError
+from mapping.gridspec import GridSpec, _points
+from mapping.logodds import LOGODDS_SCALE, logit, probability_from_q, to_q
+
+# the grid's public names, several defined in the leaf modules
+__all__ = [
+    "CHUNK",
+    "LOGODDS_SCALE",
+    "MAP_BYTES_PER_CELL",
+    "SMALL",
+    "GridSpec",
+    "ProbabilisticMap",
+    "UpdateStats",
+    "lazy_zeros",
+    "logit",
+    "probability_from_q",
+    "to_q",
+]
 
 if TYPE_CHECKING:
     from mapping.sensor_models import SensorModel
-
-#: Fixed-point units per nat of log-odds: a delta is rounded to 2**-24 nat (6e-8), far below any
-#: evidence a sample carries; an int64 cell holds 4e10 maximal (13.8 nat) samples before overflow.
-LOGODDS_SCALE: int = 2**24
 
 #: Samples processed per internal chunk: keeps the temporaries small and in cache.
 CHUNK: int = 1 << 13
@@ -48,112 +59,6 @@ def lazy_zeros(size: int, dtype: type | np.dtype) -> np.ndarray:
     with contextlib.suppress(OSError):
         mm.madvise(mmap.MADV_NOHUGEPAGE)
     return np.frombuffer(mm, dtype=dt, count=size)  # the array keeps the mapping alive
-
-
-def logit(p: float) -> float:
-    """log(p / (1 - p)) in nats, for 0 < p < 1."""
-    return math.log(p) - math.log1p(-p)
-
-
-def to_q(nats: float | np.ndarray) -> np.ndarray:
-    """Nats to fixed-point int64 (round half to even)."""
-    return np.rint(np.asarray(nats, dtype=np.float64) * LOGODDS_SCALE).astype(np.int64)
-
-
-def probability_from_q(logodds_q: np.ndarray) -> np.ndarray:
-    """P = 1 / (1 + exp(-l)) as float64, same shape as `logodds_q`."""
-    l_nats = np.asarray(logodds_q, dtype=np.float64) / LOGODDS_SCALE
-    return 0.5 * (1.0 + np.tanh(0.5 * l_nats))  # stable for any magnitude
-
-
-@dataclass(frozen=True)
-class GridSpec:
-    """A cube of `side_cm` whose minimum corner is `origin_cm` (tracker frame), cut into cells.
-
-    Cell (i, j, k) covers [i*cell, (i+1)*cell) x ... in the workspace frame (p_ws = p_tracker -
-    origin_cm); its centre is (i + 0.5) * cell. Flat index: i*n*n + j*n + k (C order).
-    """
-
-    origin_cm: tuple[float, float, float]
-    side_cm: float = 35.0
-    cell_cm: float = 0.5
-
-    def __post_init__(self) -> None:
-        origin = tuple(float(v) for v in np.asarray(self.origin_cm, dtype=np.float64).reshape(-1))
-        if len(origin) != 3 or not all(math.isfinite(v) for v in origin):
-            raise MappingError(f"grid origin_cm is {self.origin_cm!r}, expected 3 finite numbers")
-        object.__setattr__(self, "origin_cm", origin)
-        if not (math.isfinite(self.side_cm) and self.side_cm > 0):
-            raise MappingError(f"grid side_cm is {self.side_cm}, expected > 0")
-        if not (math.isfinite(self.cell_cm) and self.cell_cm > 0):
-            raise MappingError(f"grid cell_cm is {self.cell_cm}, expected > 0")
-        n = self.side_cm / self.cell_cm
-        if abs(n - round(n)) > 1e-9 * max(1.0, n) or round(n) < 1:
-            raise MappingError(
-                f"grid side_cm / cell_cm is {self.side_cm} / {self.cell_cm}, expected a whole number"
-            )
-        if round(n) > 2000:
-            raise MappingError(f"grid has {round(n)} cells per axis, expected <= 2000")
-
-    @property
-    def n(self) -> int:
-        """Cells per axis."""
-        return round(self.side_cm / self.cell_cm)
-
-    @property
-    def shape(self) -> tuple[int, int, int]:
-        """(n, n, n)."""
-        return (self.n, self.n, self.n)
-
-    @property
-    def size(self) -> int:
-        """n**3 cells."""
-        return self.n**3
-
-    @property
-    def origin(self) -> np.ndarray:
-        """origin_cm as a (3,) float64 array."""
-        return np.asarray(self.origin_cm, dtype=np.float64)
-
-    def to_workspace(self, p_tracker_cm: np.ndarray) -> np.ndarray:
-        """(N, 3) tracker-frame cm -> (N, 3) workspace-frame cm."""
-        return _points(p_tracker_cm) - self.origin
-
-    def cell_index(self, p_ws_cm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(N, 3) workspace cm -> (ijk (N, 3) int64, inside (N,) bool).
-
-        Rows outside [0, side) on any axis, or not finite, have inside False and ijk clipped to
-        the grid (meaningless for them).
-        """
-        p = _points(p_ws_cm)
-        with np.errstate(invalid="ignore"):
-            inside = ((p >= 0.0) & (p < self.side_cm)).all(axis=1)
-            fl = np.floor(np.nan_to_num(p, nan=-1.0, posinf=-1.0, neginf=-1.0) * (1.0 / self.cell_cm))
-        ijk = np.clip(fl, 0, self.n - 1).astype(np.int64)
-        return ijk, inside
-
-    def cell_centres_ws(self, ijk: np.ndarray) -> np.ndarray:
-        """(M, 3) int cell indices -> (M, 3) float64 workspace-frame cm of their centres."""
-        return (np.asarray(ijk, dtype=np.float64).reshape(-1, 3) + 0.5) * self.cell_cm
-
-    def flat_index(self, ijk: np.ndarray) -> np.ndarray:
-        """(M, 3) int -> (M,) int64 flat index."""
-        a = np.asarray(ijk, dtype=np.int64).reshape(-1, 3)
-        n = self.n
-        return (a[:, 0] * n + a[:, 1]) * n + a[:, 2]
-
-    def unravel(self, flat: np.ndarray) -> np.ndarray:
-        """(M,) flat index -> (M, 3) int64 ijk."""
-        f = np.asarray(flat, dtype=np.int64).reshape(-1)
-        n = self.n
-        return np.stack([f // (n * n), (f // n) % n, f % n], axis=1)
-
-
-def _points(p: np.ndarray) -> np.ndarray:
-    a = np.asarray(p, dtype=np.float64)
-    if a.ndim != 2 or a.shape[1] != 3:
-        raise MappingError(f"points have shape {a.shape}, expected (N, 3)")
-    return a
 
 
 class _Locator:

@@ -11,7 +11,8 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from mapping.errors import MappingError
-from mapping.grid import LOGODDS_SCALE, GridSpec, logit, to_q
+from mapping.gridspec import GridSpec
+from mapping.logodds import LOGODDS_SCALE, logit, to_q
 
 #: L is clipped to [L_EPS, 1 - L_EPS]: a sample at a cell centre adds at most logit(1 - 1e-6)
 #: = 13.8 nats, so later samples can still move the cell (no cell is locked at P = 1 or 0).
@@ -38,13 +39,9 @@ class SensorModel(Protocol):
 
 def _containing(points_ws_cm: np.ndarray, spec: GridSpec) -> tuple[np.ndarray, np.ndarray]:
     """(flat (N,) int64, offset from the cell centre (N, 3) float64 in cell units)."""
-    u = points_ws_cm * (1.0 / spec.cell_cm)
-    fl = np.floor(u)
+    u, fl, ijk = spec.containing(points_ws_cm)
     off = u - fl
     off -= 0.5
-    ijk = fl.astype(np.int64)
-    # u < n in floats can still floor to n after the division rounds up: keep indices in the grid
-    np.clip(ijk, 0, spec.n - 1, out=ijk)
     n = spec.n
     flat = ijk[:, 0] * (n * n)
     flat += ijk[:, 1] * n
@@ -133,9 +130,7 @@ class DecayModel:
         deltas: list[np.ndarray] = []
         step = max(1, (1 << 20) // len(offs) ** 3)
         for s in range(0, points_ws_cm.shape[0], step):
-            u = points_ws_cm[s : s + step] * (1.0 / spec.cell_cm)
-            base = np.floor(u).astype(np.int64)
-            np.clip(base, 0, n - 1, out=base)
+            u, _, base = spec.containing(points_ws_cm[s : s + step])
             idx = base[:, :, None] + offs[None, None, :]  # (N, 3, K) per-axis candidate cells
             dist = (idx + 0.5) - u[:, :, None]  # cell units
             valid = (idx >= 0) & (idx < n) & (np.abs(dist) <= reach)

@@ -304,3 +304,54 @@ def test_large_and_small_chunks_are_bit_identical() -> None:
     assert sa == (b.samples_used, b.samples_outside, b.samples_nonfinite)
     assert sa.nonfinite == len(pts[::97]) and sa.outside > 0
     assert a.occupied_flat().tolist() == b.occupied_flat().tolist()
+
+
+def test_one_rule_for_the_containing_cell_at_the_edges() -> None:
+    """The map's fused locator, GridSpec.cell_index, the sensor models and the fused map agree on
+    which cell holds a point, and whether it is inside, also a hair below the far side."""
+    from mapping.fusion import FusedMap
+    from mapping.gridspec import GridSpec as LeafSpec
+    from mapping.sensor_models import PaperModel
+
+    spec = LeafSpec((0.0, 0.0, 0.0), 35.0, 0.5)
+    rng = np.random.default_rng(3)
+    edge = np.array([0.0, np.nextafter(35.0, 0.0), 35.0, -1e-12, 17.25, np.nextafter(0.5, 0.0)])
+    pts = np.vstack([rng.uniform(-1.0, 36.0, size=(5000, 3)), rng.choice(edge, size=(5000, 3))])
+    ijk, inside = spec.cell_index(pts)
+    pmap = ProbabilisticMap(spec, PaperModel(0.2))
+    from mapping.grid import _Locator
+
+    loc = _Locator(spec)
+    for start in range(0, len(pts), 2000):
+        chunk = pts[start : start + 2000]
+        flat, _, ok = loc.locate(chunk)
+        assert np.array_equal(ok, inside[start : start + 2000])
+        assert np.array_equal(flat, spec.flat_index(ijk[start : start + 2000][ok]))
+    fused = FusedMap(spec, 0.7, {"a": PaperModel(0.2)})
+    st = fused.update("a", pts)
+    assert st.used == int(np.count_nonzero(inside)) == pmap.update(pts).used
+    assert np.array_equal(fused.fused().logodds_q, pmap.logodds_q)
+
+
+def test_mapping_has_no_import_cycles() -> None:
+    """Every import between mapping modules, lazy and type-only ones included, runs one way."""
+    import ast
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "mapping"
+    graph: dict[str, set[str]] = {}
+    for path in root.glob("*.py"):
+        deps = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("mapping."):
+                deps.add(node.module)
+        graph[f"mapping.{path.stem}"] = deps - {f"mapping.{path.stem}"}
+    assert graph["mapping.logodds"] == set() and graph["mapping.gridspec"] <= {"mapping.errors"}
+
+    def reaches(start: str, goal: str, seen: set[str]) -> bool:
+        return any(
+            d == goal or (d not in seen and reaches(d, goal, seen | {d})) for d in graph.get(start, ())
+        )
+
+    cycles = [m for m in graph if reaches(m, m, {m})]
+    assert cycles == [], cycles
