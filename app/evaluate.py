@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from app.config import ExperimentConfig
-from app.engine import batch_from_arrays, map_batches
+from app.engine import IntervalMapper, batch_from_arrays, map_batches
 from devices.virtual.hand import sample
 from devices.virtual.objects import OBJECTS, get_object
 from mapping.errors import MappingError
@@ -126,19 +126,20 @@ def build_map(case: Case, cfg: ExperimentConfig, rate_hz: float = 15.0) -> tuple
     workspace frame, axis-aligned at `origin_cm` here), so scores are taken in the tracker frame.
     """
     t_s, station, xyz = sample(case.obj, case.seconds, rate_hz, case.seed, case.noise_cm)
-    case_cfg = case_config(case, cfg)
-    mapper = map_batches(case_cfg, [batch_from_arrays(t_s, station, xyz)], shape=False)
+    mapper = map_batches(case_config(case, cfg), [batch_from_arrays(t_s, station, xyz)], shape=False)
+    return placed_in_tracker(mapper), int(xyz.shape[0])
+
+
+def placed_in_tracker(mapper: IntervalMapper) -> ProbabilisticMap:
+    """The engine's final map with its grid placed at the workspace corner in the tracker frame
+    (an axis-aligned workspace: the scores are taken in the tracker frame)."""
     m = mapper.map
     if not mapper.workspace.aligned:
         raise MappingError("evaluation needs an axis-aligned workspace, expected no table in the config")
-    placed = ProbabilisticMap.from_logodds_q(
-        GridSpec(mapper.workspace.corner_cm, case_cfg.side_cm, case_cfg.cell_cm),
-        m.logodds_q,
-        m.threshold,
-        m.model,
-    )
+    spec = GridSpec(mapper.workspace.corner_cm, m.spec.side_cm, m.spec.cell_cm)
+    placed = ProbabilisticMap.from_logodds_q(spec, m.logodds_q, m.threshold, m.model)
     placed.samples_used = m.samples_used
-    return placed, int(xyz.shape[0])
+    return placed
 
 
 def run_case(case: Case, cfg: ExperimentConfig | None = None, rate_hz: float = 15.0) -> CaseResult:

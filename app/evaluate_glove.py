@@ -15,17 +15,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from app.config import ExperimentConfig
-from app.evaluate import Case, CaseResult, build_map, score_map
-from app.preprocess import SamplePreprocessor
+from app.engine import map_batches
+from app.evaluate import Case, CaseResult, build_map, case_config, placed_in_tracker, score_map
 from devices.samples import SampleBatch
 from devices.virtual.glove import Glove, PivotMotion, glove_sample
 from devices.virtual.hand import exploration
 from devices.virtual.objects import get_object
 from mapping.errors import MappingError
-from mapping.grid import GridSpec, ProbabilisticMap
+from mapping.grid import ProbabilisticMap
 from mapping.metrics import chamfer_cm
 from mapping.pivot import PivotResult, check_pivot, solve_pivot
-from mapping.sensor_models import make_model
 from mapping.transforms import quat_wxyz_from_rotation
 
 #: The glove of the evaluation: coils 1 cm from the pads (a glove's nail-to-pad distance).
@@ -97,11 +96,9 @@ def _glove_map(
     q = quat_wxyz_from_rotation(rot)
     q[1::2] *= -1.0  # real units send q and -q alike
     batch = SampleBatch.from_arrays(t, st, coil, quat_wxyz=q)
-    prep = SamplePreprocessor(cfg.replace(tip_offset_cm=offsets)).process(batch)
-    spec = GridSpec(cfg.origin_cm, cfg.side_cm, case.cell_cm)
-    pmap = ProbabilisticMap(spec, make_model(case.model, cfg.sigma_cm, cfg.p_hit), cfg.threshold)
-    pmap.update(prep.map_xyz_cm)
-    return pmap, len(batch)
+    # the engine every session runs: preprocessing with the offsets, then the map
+    glove_cfg = case_config(case, cfg).replace(tip_offset_cm=offsets)
+    return placed_in_tracker(map_batches(glove_cfg, [batch], shape=False)), len(batch)
 
 
 def _cells(pmap: ProbabilisticMap) -> np.ndarray:
