@@ -313,9 +313,23 @@ class RerunStreamer:
             self._keep_poses(prep)
 
     def log_interval(self, update: IntervalUpdate, mapper: IntervalMapper) -> None:
-        """One map update of `mapper`: poses, map, shell when due, changed sources, shape when due."""
+        """One map update of `mapper`, as a list of steps (each decides what is worth streaming)."""
         if self.rec is None:
             return
+        # 1. the object's poses kept since the last update (at most POSE_STREAM_HZ)
+        self._stream_poses()
+        # 2. the map, the centroid and, every shell_period_s and at the end, the shell mesh
+        self._log_map(update, mapper)
+        # 3. the fusion sources that changed since the last update (all of them at the end)
+        backend = mapper.backend
+        changed = backend.take_changed()
+        for name in backend.names:
+            if update.final or name in changed:
+                self.log_source_map(name, update.t_s, update.index, *backend.source_cells(name))
+        # 4. the shape: the engine's final measurement at the end, in between when due
+        self._log_shape_when_due(update, mapper)
+
+    def _log_map(self, update: IntervalUpdate, mapper: IntervalMapper) -> None:
         pmap = mapper.map
         t_s = float(update.t_s)
         centroid = update.centroid_ws_cm
@@ -324,7 +338,6 @@ class RerunStreamer:
         if self.shell and due and np.all(np.isfinite(centroid)):
             verts, tris = self._shell(pmap, centroid)
             self._last_shell_t = t_s
-        self._stream_poses()
         self.log_update(
             MapSnapshot(
                 update=update.index,
@@ -338,16 +351,14 @@ class RerunStreamer:
                 shell_triangles=tris,
             )
         )
-        backend = mapper.backend
-        changed = backend.take_changed()
-        for name in backend.names:
-            if update.final or name in changed:
-                self.log_source_map(name, t_s, update.index, *backend.source_cells(name))
+
+    def _log_shape_when_due(self, update: IntervalUpdate, mapper: IntervalMapper) -> None:
+        t_s, centroid = float(update.t_s), update.centroid_ws_cm
         if update.final:
             if mapper.shape is not None:
                 self.log_shape(mapper.shape, centroid, t_s, update.index, final=True)
-        elif self._shape_due(t_s, pmap.occupied_count):
-            self._last_shape_occupied = pmap.occupied_count
+        elif self._shape_due(t_s, mapper.map.occupied_count):
+            self._last_shape_occupied = mapper.map.occupied_count
             t0 = time.monotonic()
             report = mapper.measure()
             self._shape_cost_s = time.monotonic() - t0
