@@ -601,7 +601,7 @@ class AcquisitionThread:
             f"({held} sample(s) waiting)",
             data={"held_samples": held, "episodes": self.queue_full},
         )
-        log.warning("%s", ev.message)
+        log.info("%s", ev.message)  # the wait policy: normal back-pressure for a replay
         for listener in self.listeners:
             listener.on_event(ev)
         self._pending.append(ev)
