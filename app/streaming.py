@@ -784,6 +784,7 @@ def make_blueprint(
     overrides[f"/{CENTROID_PATH}"] = whole_path
     if extra_overrides:
         overrides.update(extra_overrides)
+    up = cfg.workspace().up_ws  # the object views use the workspace axes
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(
@@ -813,9 +814,12 @@ def make_blueprint(
                     rrb.Spatial3DView(
                         name="coverage (where to touch next)",
                         origin=f"/{OBJECT}",
-                        # from the front, a little above (up is -Z), far enough to see a 30 cm bottle
+                        # from the front, a little above (along the workspace's up: -Z when
+                        # axis-aligned, +Z on a touched table), far enough to see a 30 cm bottle
                         eye_controls=rrb.EyeControls3D(
-                            position=COVERAGE_EYE_CM, look_target=[0.0, 0.0, 0.0], eye_up=[0.0, 0.0, -1.0]
+                            position=[*COVERAGE_EYE_CM[:2], COVERAGE_EYE_CM[2] * -float(up[2])],
+                            look_target=[0.0, 0.0, 0.0],
+                            eye_up=[float(v) for v in up],
                         ),
                         contents=["$origin", f"/{OBJECT_SURFACE}", f"/{OBJECT_COVERAGE}", f"/{OBJECT_NEXT}"],
                     ),
