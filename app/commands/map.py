@@ -16,12 +16,12 @@ import numpy as np
 
 from app.config import ConfigError, ExperimentConfig, add_tip_offset_arg, load_config, with_tip_offsets
 from app.progress import StderrProgress
-from mapping.contacts import ContactSet
 from mapping.errors import MappingError
 from mapping.sensor_models import MODEL_NAMES
 
 if TYPE_CHECKING:
     from app.engine import IntervalMapper
+    from mapping.contacts import ContactSet
     from mapping.grid import ProbabilisticMap, UpdateStats
 
 #: Rows fed to the engine at a time (progress is reported between them).
@@ -105,7 +105,8 @@ class MappedRecording:
     cfg: ExperimentConfig
     loaded: Any  # devices.io.csv.LoadedSamples
     mapper: IntervalMapper  # finished; its shape measured unless --no-shape
-    contacts: ContactSet  # every mapped sample (workspace frame), thinned as a session thins them
+    # every mapped sample (workspace frame), thinned as a session thins them (None: not kept)
+    contacts: ContactSet | None = None
 
     @property
     def pmap(self) -> ProbabilisticMap:
@@ -161,15 +162,27 @@ def map_recording(
     reading = None if progress is None else (lambda f: progress("reading", f))
     loaded = load_samples(recording, progress=reading)
     mapper = IntervalMapper(cfg, make_backend(cfg, cloud=args.fuse_cloud), intervals=history)
-    contacts = ContactSet()
+    # the coverage and the surface need the contacts (scipy): not for a bare `map --no-shape`
+    contacts = None
+    if (
+        not getattr(args, "no_shape", False)
+        or getattr(args, "export", None)
+        or getattr(args, "surface", None)
+    ):
+        from mapping.contacts import ContactSet
+
+        contacts = ContactSet()
     batch = loaded.batch
     n = len(batch)
     for start in range(0, n, FEED_ROWS):
         step = mapper.feed(batch.select(slice(start, min(n, start + FEED_ROWS))))  # type: ignore[arg-type]
-        contacts.add(step.prepared.map_ws_cm)
+        if contacts is not None:
+            contacts.add(step.prepared.map_ws_cm)
         if progress is not None:
             progress("mapping", min(n, start + FEED_ROWS) / n)
-    contacts.add(mapper.finish(shape=not args.no_shape).prepared.map_ws_cm)
+    last = mapper.finish(shape=not args.no_shape)
+    if contacts is not None:
+        contacts.add(last.prepared.map_ws_cm)
     return MappedRecording(cfg, loaded, mapper, contacts)
 
 
@@ -194,12 +207,14 @@ def run(args: argparse.Namespace) -> int:
     progress.done()
     mapper, loaded = done.mapper, done.loaded
     lines = mapper.summary_lines(samples_read=loaded.rows, skipped_nonfinite=loaded.skipped_nonfinite)
-    from mapping.coverage import estimate
-
     ws = mapper.workspace
-    # a workspace standing on a touched table knows where the table is: its bottom face
-    table = 0.0 if ws.placed_by == "table" else None
-    cover = estimate(done.contacts.points(), up=ws.up_ws, table_cm=table)
+    cover = None
+    if done.contacts is not None:
+        from mapping.coverage import estimate
+
+        # a workspace standing on a touched table knows where the table is: its bottom face
+        table = 0.0 if ws.placed_by == "table" else None
+        cover = estimate(done.contacts.points(), up=ws.up_ws, table_cm=table)
     coverage = math.nan if cover is None else cover.coverage
     if cover is not None:
         hint = f"; next: {cover.suggestion.hint}" if cover.suggestion is not None else ""
@@ -217,7 +232,7 @@ def run(args: argparse.Namespace) -> int:
             args.ply, mapper.workspace.to_tracker(pmap.occupied_centres_ws_cm()), pmap.occupied_probability()
         )
         lines.append(f"wrote {args.ply}")
-    if args.surface is not None:
+    if args.surface is not None and done.contacts is not None:
         from mapping.pointcloud import write_mesh_ply
         from mapping.surface import reconstruct
 
