@@ -81,6 +81,31 @@ def _stop_running() -> None:
                 proc.kill()
 
 
+#: Runs `python -m MODULE ARGS...` and, at exit, prints the process's own peak resident memory
+#: (VmHWM: that of the program after exec, not of the benchmark that forked it, which rusage's
+#: ru_maxrss would include).
+_PEAK_WRAPPER = """
+import atexit, runpy, sys
+def _peak():
+    try:
+        with open('/proc/self/status') as f:
+            for line in f:
+                if line.startswith('VmHWM:'):
+                    sys.stderr.write('GRASPMAP_VMHWM_KB ' + line.split()[1] + chr(10))
+    except OSError:
+        pass
+atexit.register(_peak)
+module, sys.argv = sys.argv[1], sys.argv[1:]
+runpy.run_module(module, run_name='__main__', alter_sys=True)
+"""
+
+
+def _peak_bytes(res: dict[str, Any]) -> float:
+    """The wrapped program's own peak resident bytes (VmHWM), else rusage's peak."""
+    m = re.search(r"GRASPMAP_VMHWM_KB (\d+)", res["stderr"])
+    return float(m.group(1)) * 1024.0 if m else res["peak_bytes"]
+
+
 def _env() -> dict[str, str]:
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
     env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
@@ -106,11 +131,12 @@ def end_to_end(n: int, tmp: Path, repeat: int) -> dict[str, Any]:
         ),
         key=lambda r: r["wall_s"],
     )
+    peak = _run_measured([sys.executable, "-c", _PEAK_WRAPPER, "app", "map", str(csv), "--no-progress"])
     row: dict[str, Any] = {
         "samples": n,
         "csv_bytes": csv.stat().st_size,
         "map_s": ours["wall_s"],
-        "map_peak_bytes": ours["peak_bytes"],
+        "map_peak_bytes": _peak_bytes(peak),
         "raw_bytes": n * RAW_BYTES_PER_SAMPLE,
         "script_s": None,
         "ratio": None,
