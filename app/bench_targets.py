@@ -344,8 +344,10 @@ def _rrd_chunks(rrd: Path, tmp: Path) -> dict[str, Any]:
             text=True,
             check=False,
         )
-        m = re.search(r"num_chunks = ([\d ]+)", p.stdout)
-        return int(m.group(1).replace(" ", "")) if m else None
+        # rerun separates thousands with a thin space: keep the digits only
+        m = re.search(r"num_chunks = ([\d\s\u00a0\u202f]+)", p.stdout)
+        digits = re.sub(r"\D", "", m.group(1)) if m else ""
+        return int(digits) if digits else None
 
     out["rrd_chunks"] = chunks(rrd)
     optimized = tmp / "live-optimized.rrd"
