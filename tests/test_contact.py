@@ -1,4 +1,4 @@
-"""Contact gating (issue 5): with a stylus flag or sync input wired to a touch switch, only touching is
+"""Contact gating: with a stylus flag or sync input wired to a touch switch, only touching is
 mapped, so the reach-to-grasp leaves no cells far from the object.
 """
 

@@ -1,4 +1,4 @@
-"""Tests of `graspmap evaluate` and app.evaluate: the table, the JSON, bad flags, and the issue's target
+"""Tests of `graspmap evaluate` and app.evaluate: the table, the JSON, bad flags, and the accuracy target
 (default model, 90 s explorations: every extent within 1 cm of the truth)."""
 
 from __future__ import annotations

@@ -87,7 +87,7 @@ def test_map_end_to_end_with_exports(tmp_path: Path, capsys: pytest.CaptureFixtu
         i, j, k = np.unravel_index(np.argmax(p), p.shape)
         centre_tracker = ORIGIN + (np.array([i, j, k]) + 0.5) * 0.5
         assert np.linalg.norm(xyz - centre_tracker, axis=1).min() < 0.45
-        # size and shape (issue 6): a 10 cm sphere, axes orthonormal, one per row, largest first
+        # size and shape: a 10 cm sphere, axes orthonormal, one per row, largest first
         ext = z["extent_cm"]
         assert ext.shape == (3,) and list(ext) == sorted(ext, reverse=True)
         np.testing.assert_allclose(ext, 10.0, atol=1.0)

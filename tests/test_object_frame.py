@@ -1,4 +1,4 @@
-"""Object-frame mapping with a reference station (issue 5): a moving exploration, corrected through
+"""Object-frame mapping with a reference station: a moving exploration, corrected through
 app.preprocess, maps where the fixed one does.
 
 Finger paths and the object's motion come from the simulator (devices.virtual.hand); the reference

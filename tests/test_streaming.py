@@ -1,6 +1,6 @@
 """RerunStreamer and the sink flags: synthetic data -> .rrd -> read back with rerun.chunk.RrdReader.
 
-Checks every entity path of issue 4, both timelines, batching of samples and the blueprint.
+Checks every entity path the viewer needs, both timelines, batching of samples and the blueprint.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from app.streaming import (
 )
 from devices.samples import DeviceEvent, SampleBatch
 
-ISSUE4_PATHS = {
+EXPECTED_PATHS = {
     "/world",
     "/world/workspace",
     "/world/fingers/thumb",
@@ -104,7 +104,7 @@ def test_every_entity_path_and_both_timelines(tmp_path: Path) -> None:
         )
         streamer.close()
     chunks = _chunks(rrd)
-    assert set(chunks) >= ISSUE4_PATHS
+    assert set(chunks) >= EXPECTED_PATHS
     assert {"/world/map/sources/thumb", "/world/object_pose"} <= set(chunks)
     timelines = {name for cs in chunks.values() for ch in cs for name in ch.timeline_names}
     assert {"sensor_time", "update"} <= timelines
@@ -243,7 +243,7 @@ def test_serve_prints_a_working_web_viewer_address(tmp_path: Path) -> None:
 
 
 def test_object_pose_goes_out_as_x_y_z_w(tmp_path: Path) -> None:
-    """A 90 deg turn about +Z, scalar first (w, x, y, z), reaches Rerun scalar last (issue 5)."""
+    """A 90 deg turn about +Z, scalar first (w, x, y, z), reaches Rerun scalar last."""
     cfg = ExperimentConfig(reference_station=4, orientation=True)
     rrd = tmp_path / "pose.rrd"
     h = np.sqrt(0.5)
@@ -266,7 +266,7 @@ def test_object_pose_goes_out_as_x_y_z_w(tmp_path: Path) -> None:
 
 
 def test_shape_fit_mesh_and_summary(tmp_path: Path) -> None:
-    """`object/fit` is the superquadric relative to the map centroid; its numbers as text (issue 6)."""
+    """`object/fit` is the superquadric relative to the map centroid; its numbers as text."""
     from mapping.shape import measure, superquadric_mesh
 
     cfg = ExperimentConfig()

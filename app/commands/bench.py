@@ -75,7 +75,7 @@ def add_parser(subparsers: Any) -> None:
         "--load-rows",
         metavar="N",
         help=f"rows of the recorder-format CSV for the load benchmark (0: skip; "
-        f"default {FULL['load_rows']:.2g}, the issue's hour at 240 Hz x 3)",
+        f"default {FULL['load_rows']:.2g}, an hour at 240 Hz x 3)",
     )
     p.add_argument(
         "--replay-samples", metavar="N", help="samples for the --speed max replay throughput (0: skip)"

@@ -358,7 +358,7 @@ class VirtualLiberty:
         return r, np.einsum("ij,...j->...i", rt, t) + self.table_translation_cm
 
     def truth_at(self, t_s: np.ndarray) -> dict[int, tuple[np.ndarray, np.ndarray]]:
-        """Noise-free world coil positions (F, 3) cm and orientations (F, 3, 3) of every detected
+        """Noise-free tracker-frame coil positions (F, 3) cm and orientations (F, 3, 3) of every detected
         station at session times `t_s` (F,). Without a glove, stylus or pivot the coils are the pads."""
         t = np.atleast_1d(np.asarray(t_s, dtype=np.float64))
         r_pose, t_pose = self.pose_at(t)
