@@ -82,6 +82,42 @@ class SessionResult:
     surface_path: Path | None = None
 
 
+@dataclass(frozen=True)
+class Ending:
+    """When a session stops, apart from Ctrl-C, the end of a finite source and a crash.
+
+    seconds: stop once the device clock reaches this many seconds (None: until the source ends or
+        Ctrl-C). Samples at or after it are left out of the map and of the listeners (the recorded
+        samples.csv), so the session is exactly that long and its replay maps the same samples;
+        raw.bin (written by the driver) keeps every byte.
+    max_wall_s: stop after this many wall-clock seconds as well, whatever the device clock does
+        (a unit whose clock never starts); ended_by is then "seconds (wall clock)".
+    stop_event: set it to end the session (SIGTERM); None: the session makes its own.
+    reconnect: reconnect when the link drops (False: a dropped link ends the session).
+    """
+
+    seconds: float | None = None
+    max_wall_s: float | None = None
+    stop_event: threading.Event | None = None
+    reconnect: bool = True
+
+
+@dataclass(frozen=True)
+class Outputs:
+    """What a session reports while it runs and writes when it ends (besides its stream).
+
+    export: path of the .npz written at the end (or None).
+    surface: the surface PLY written at the end (tracker frame cm), or None (the mesh is built only
+        when streamed or written).
+    progress: called about every PROGRESS_PERIOD_S with a `Progress`, from the calling thread,
+        and once at the end.
+    """
+
+    export: str | Path | None = None
+    surface: str | Path | None = None
+    progress: Callable[[Progress], None] | None = None
+
+
 class Session:
     """One session over a source; `run()` blocks until it ends and returns a `SessionResult`.
 
@@ -90,24 +126,15 @@ class Session:
         history are the session's.
     streamer: where the engine's output goes (a disabled streamer logs nothing).
     listeners: acquisition listeners (the recorder), stopped once acquisition has ended.
-    seconds: stop once the device clock reaches this many seconds (None: until the source ends or
-        Ctrl-C). Samples at or after it are left out of the map and of the listeners (the recorded
-        samples.csv), so the session is exactly that long and its replay maps the same samples;
-        raw.bin (written by the driver) keeps every byte.
-    max_wall_s: stop after this many wall-clock seconds as well, whatever the device clock does
-        (a unit whose clock never starts); ended_by is then "seconds (wall clock)".
-    export: path of the .npz written at the end (or None).
-    progress: called about every PROGRESS_PERIOD_S with a `Progress`, from the calling thread,
-        and once at the end.
     catch_up: where the mapping side catches up when it falls behind (`CatchUp` over the
         session's recorder): with it the acquisition thread overruns (keeps reading the device,
         stops queuing, says so) and the samples it skipped are read back from the recording and
         mapped in order, so the map is the one a consumer that never stalled would have made;
         without it (a replay) the thread waits for room.
-    reconnect: reconnect when the link drops; stop_event: set it to end the session (SIGTERM).
     coverage: the session's contacts, coverage estimate, suggestion and surface
-        (`app.coverage_view.LiveCoverage`; a new one by default); surface: the surface PLY written
-        at the end (tracker frame cm), or None (the mesh is built only when streamed or written).
+        (`app.coverage_view.LiveCoverage`; a new one by default).
+    ending: when it stops (`Ending`); outputs: its progress reports and end-of-session files
+        (`Outputs`).
     """
 
     def __init__(
@@ -117,31 +144,26 @@ class Session:
         streamer: RerunStreamer,
         *,
         listeners: Sequence[Listener] = (),
-        seconds: float | None = None,
-        max_wall_s: float | None = None,
-        export: str | Path | None = None,
-        progress: Callable[[Progress], None] | None = None,
         catch_up: CatchUp | None = None,
-        reconnect: bool = True,
-        stop_event: threading.Event | None = None,
         coverage: LiveCoverage | None = None,
-        surface: str | Path | None = None,
+        ending: Ending = Ending(),
+        outputs: Outputs = Outputs(),
     ) -> None:
         self.source_factory = source_factory
         self.mapper = mapper
         self.streamer = streamer
         self.listeners = tuple(listeners)
         self.catch_up = catch_up
-        self.seconds = None if seconds is None else float(seconds)
-        self.max_wall_s = None if max_wall_s is None else float(max_wall_s)
+        self.seconds = None if ending.seconds is None else float(ending.seconds)
+        self.max_wall_s = None if ending.max_wall_s is None else float(ending.max_wall_s)
         self._note = ""  # shown on the progress line (a stall, a lost link)
-        self.export = None if export is None else Path(export)
-        self.progress = progress
-        self.reconnect = reconnect
-        self.stop_event = stop_event or threading.Event()
-        self.surface_path = None if surface is None else Path(surface)
+        self.export = None if outputs.export is None else Path(outputs.export)
+        self.progress = outputs.progress
+        self.reconnect = ending.reconnect
+        self.stop_event = ending.stop_event or threading.Event()
+        self.surface_path = None if outputs.surface is None else Path(outputs.surface)
         self.coverage = coverage or LiveCoverage()
-        self.coverage.want_surface = streamer.enabled or surface is not None
+        self.coverage.want_surface = streamer.enabled or outputs.surface is not None
         self.coverage.place(mapper.workspace)
         self.queue = SampleQueue(QUEUE_MAX_SAMPLES)
         self.result = SessionResult()

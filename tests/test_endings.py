@@ -17,7 +17,7 @@ from conftest import ball_session_csv
 
 from app.config import ExperimentConfig, config_to_toml
 from app.engine import IntervalMapper
-from app.pipeline import Session
+from app.pipeline import Outputs, Session
 from app.streaming import RerunStreamer
 from devices.io.recorder import SessionRecorder
 from devices.replay import ReplaySource
@@ -54,7 +54,7 @@ def test_ctrl_c_during_the_finish_cuts_no_step(tmp_path: Path) -> None:
         IntervalMapper(cfg),
         streamer,
         listeners=[rec],
-        export=tmp_path / "m.npz",
+        outputs=Outputs(export=tmp_path / "m.npz"),
     )
     original = session._final_update
 

@@ -17,7 +17,7 @@ from rerun.chunk import RrdReader
 
 from app.config import ExperimentConfig, config_to_toml
 from app.engine import IntervalMapper
-from app.pipeline import Progress, Session
+from app.pipeline import Ending, Outputs, Progress, Session
 from app.sinks import add_sink_args, open_output
 from app.streaming import RerunStreamer, make_blueprint
 from devices.io.csv import load_samples
@@ -85,8 +85,8 @@ def test_seconds_stops_on_the_device_clock(csv_path: Path, tmp_path: Path) -> No
         cfg,
         lambda: ReplaySource(csv_path, speed=40.0),
         tmp_path / "sec.rrd",
-        seconds=4.0,
-        progress=seen.append,
+        ending=Ending(seconds=4.0),
+        outputs=Outputs(progress=seen.append),
     )
     res = s.result
     assert res.ended_by == "seconds"
@@ -153,7 +153,7 @@ def test_ctrl_c_ends_cleanly(csv_path: Path, tmp_path: Path) -> None:
         raise KeyboardInterrupt
 
     rrd = tmp_path / "int.rrd"
-    s = _run(cfg, lambda: ReplaySource(csv_path, speed=5.0), rrd, progress=interrupt)
+    s = _run(cfg, lambda: ReplaySource(csv_path, speed=5.0), rrd, outputs=Outputs(progress=interrupt))
     assert s.result.interrupted and s.result.ended_by == "ctrl-c"
     assert s.result.error is None
     assert _updates_in(rrd) == s.mapper.updates >= 1

@@ -21,7 +21,7 @@ from test_object_frame import run as preprocess_all
 from app.config import ExperimentConfig, config_to_toml
 from app.engine import IntervalMapper
 from app.maps import make_backend
-from app.pipeline import Session
+from app.pipeline import Outputs, Session
 from app.sinks import add_sink_args, open_output
 from app.streaming import POSE_STREAM_HZ, RerunStreamer, make_blueprint
 from devices.io.recorder import SessionRecorder
@@ -227,7 +227,9 @@ def test_shape_is_measured_once_and_goes_to_summary_export_and_rerun(bottle, tmp
 
     rec, _ = bottle
     cfg = ExperimentConfig()
-    s = _session(cfg, rec, tmp_path / "s.rrd", export=tmp_path / "s.npz", shape_period_s=0.05)
+    s = _session(
+        cfg, rec, tmp_path / "s.rrd", outputs=Outputs(export=tmp_path / "s.npz"), shape_period_s=0.05
+    )
     report = s.mapper.shape
     assert report is not None and report.superquadric is not None
     again = measure(s.map)

@@ -27,7 +27,7 @@ from app.config import (
 from app.coverage_view import LiveCoverage, SharedSuggestion
 from app.errors import KNOWN_ERRORS
 from app.interrupts import InterruptShield
-from app.pipeline import Progress, Session
+from app.pipeline import Ending, Outputs, Progress, Session
 from app.sinks import add_sink_args, open_output
 from app.streaming import RerunStreamer, make_blueprint
 
@@ -271,13 +271,13 @@ def run_session(
             RerunStreamer(cfg, output.rec),
             listeners=() if recorder is None else (recorder,),
             catch_up=None if recorder is None else CatchUp(recorder),
-            seconds=seconds if seconds is not None else args.seconds,
-            max_wall_s=max_wall_s,
-            export=args.export,
-            progress=progress,
-            stop_event=stop,
             coverage=LiveCoverage(guide=guide, table_cm=table_cm),
-            surface=getattr(args, "surface", None),
+            ending=Ending(
+                seconds=seconds if seconds is not None else args.seconds,
+                max_wall_s=max_wall_s,
+                stop_event=stop,
+            ),
+            outputs=Outputs(export=args.export, surface=getattr(args, "surface", None), progress=progress),
         )
     except BaseException:
         # nothing ran yet: leave no open recording, stream or empty session directory behind
