@@ -135,21 +135,38 @@ def stop_process(proc: subprocess.Popen, sig: int = signal.SIGINT, timeout_s: fl
 # ------------------------------------------------------------------------ no process outlives a test
 
 
+def _stat(pid: int) -> tuple[int, str] | None:
+    """(parent pid, state letter) of process `pid` from /proc (no psutil); None once it is gone."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            stat = f.read().decode("ascii", "replace")
+    except OSError:
+        return None
+    # "pid (comm) state ppid ...": comm may hold spaces and parentheses
+    fields = stat[stat.rindex(")") + 2 :].split()
+    return int(fields[1]), fields[0]
+
+
 def _processes() -> dict[int, tuple[int, str]]:
-    """pid -> (parent pid, state letter) of every process (from /proc; no psutil)."""
+    """pid -> (parent pid, state letter) of every process."""
     out: dict[int, tuple[int, str]] = {}
     for entry in os.scandir("/proc"):
-        if not entry.name.isdigit():
-            continue
-        try:
-            with open(f"/proc/{entry.name}/stat", "rb") as f:
-                stat = f.read().decode("ascii", "replace")
-        except OSError:
-            continue  # gone meanwhile
-        # "pid (comm) state ppid ...": comm may hold spaces and parentheses
-        fields = stat[stat.rindex(")") + 2 :].split()
-        out[int(entry.name)] = (int(fields[1]), fields[0])
+        if entry.name.isdigit() and (stat := _stat(int(entry.name))) is not None:
+            out[int(entry.name)] = stat
     return out
+
+
+def process_ended(pid: int, timeout_s: float = 10.0) -> bool:
+    """Whether process `pid` (not necessarily ours) ends within `timeout_s` wall seconds; a zombie
+    counts as ended (it holds no port and runs nothing)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        stat = _stat(pid)
+        if stat is None or stat[1] == "Z":
+            return True
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(0.1)  # waiting for another process to exit: nothing to block on
 
 
 def live_descendants() -> set[int]:

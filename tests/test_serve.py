@@ -4,7 +4,6 @@ session starts, and no server outlives the command (ended normally, by SIGTERM o
 from __future__ import annotations
 
 import argparse
-import os
 import signal
 import socket
 import subprocess
@@ -13,12 +12,11 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import ROOT, free_port, process_ended
 
 from app.config import ConfigError, ExperimentConfig
 from app.sinks import add_sink_args, check_bind, open_output
 from app.streaming import make_blueprint
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def listen_addresses(port: int) -> set[str]:
@@ -45,29 +43,8 @@ def _args(*argv: str) -> argparse.Namespace:
     return ap.parse_args(list(argv))
 
 
-def _free() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _gone(pid: int, timeout_s: float = 10.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        try:
-            os.kill(pid, 0)
-        except ProcessLookupError:
-            return True
-        # a zombie is gone for our purposes: it holds no port
-        stat = Path(f"/proc/{pid}/stat")
-        if stat.exists() and stat.read_text().split(")")[-1].split()[0] == "Z":
-            return True
-        time.sleep(0.1)  # waiting for another process to exit: nothing to block on
-    return False
-
-
 def test_serve_listens_on_loopback_only_and_stops_its_servers() -> None:
-    grpc, web = _free(), _free()
+    grpc, web = free_port(), free_port()
     out = open_output(
         _args("--serve", "--grpc-port", str(grpc), "--web-port", str(web)),
         make_blueprint(ExperimentConfig()),
@@ -98,7 +75,7 @@ def test_bind_other_than_loopback_warns_and_bad_address_is_refused() -> None:
 def test_a_taken_port_is_a_clear_error_before_anything_runs(which: str) -> None:
     with socket.create_server(("127.0.0.1", 0)) as taken:
         port = taken.getsockname()[1]
-        other = _free()
+        other = free_port()
         ports = {"--web-port": other, "--grpc-port": other} | {which: port}
         argv = ["--serve", "--grpc-port", str(ports["--grpc-port"]), "--web-port", str(ports["--web-port"])]
         t0 = time.monotonic()
@@ -151,7 +128,7 @@ def test_a_killed_session_leaves_no_web_viewer_server() -> None:
         child_pid = int(proc.stdout.readline().split()[0])
         proc.send_signal(signal.SIGKILL)
         proc.wait(10)
-        assert _gone(child_pid), "the rerun web viewer server outlived its SIGKILLed parent"
+        assert process_ended(child_pid), "the rerun web viewer server outlived its SIGKILLed parent"
     finally:
         if proc.poll() is None:
             proc.kill()
