@@ -53,22 +53,28 @@ def write_samples_csv(
     station: Sequence[int] | np.ndarray,
     xyz_cm: Sequence[Sequence[float]] | np.ndarray,
     *,
+    quat_wxyz: Sequence[Sequence[float]] | np.ndarray | None = None,
     decimals: int | None = None,
     extra_rows: Sequence[str] = (),
 ) -> Path:
-    """A hand-made samples CSV (`time_s,sensor,x_cm,y_cm,z_cm`), one row per sample, then
-    `extra_rows` as given. Times and positions are written exactly (`repr`), or to `decimals`."""
+    """A hand-made samples CSV (`time_s,sensor,x_cm,y_cm,z_cm`, then `qw,qx,qy,qz` with
+    `quat_wxyz` (N, 4)), one row per sample, then `extra_rows` as given. Numbers are written
+    exactly (`repr`), or to `decimals`."""
     t = np.asarray(t_s, dtype=np.float64).reshape(-1)
     st = np.asarray(station).reshape(-1)
     xyz = np.asarray(xyz_cm, dtype=np.float64).reshape(-1, 3)
     if not len(t) == len(st) == len(xyz):
         raise ValueError(f"{len(t)} times, {len(st)} stations and {len(xyz)} positions, expected as many")
+    q = np.zeros((len(t), 0)) if quat_wxyz is None else np.asarray(quat_wxyz, dtype=np.float64).reshape(-1, 4)
+    if len(q) != len(t):
+        raise ValueError(f"{len(q)} quaternions for {len(t)} samples, expected as many")
     num = repr if decimals is None else (lambda v: f"{v:.{decimals}f}")
     rows = [
-        f"{num(ti)},{int(s)},{num(x)},{num(y)},{num(z)}"
-        for ti, s, (x, y, z) in zip(t.tolist(), st.tolist(), xyz.tolist(), strict=True)
+        ",".join([num(ti), str(int(s)), *(num(v) for v in (*p, *qi))])
+        for ti, s, p, qi in zip(t.tolist(), st.tolist(), xyz.tolist(), q.tolist(), strict=True)
     ]
-    path.write_text("time_s,sensor,x_cm,y_cm,z_cm\n" + "".join(r + "\n" for r in [*rows, *extra_rows]))
+    header = "time_s,sensor,x_cm,y_cm,z_cm" + ("" if quat_wxyz is None else ",qw,qx,qy,qz")
+    path.write_text(header + "\n" + "".join(r + "\n" for r in [*rows, *extra_rows]))
     return path
 
 

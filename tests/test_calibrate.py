@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import write_samples_csv
 
 from app.cli import main
 from app.config import ConfigError, load_config
@@ -58,10 +59,7 @@ def write_pivot_csv(path: Path, rocking_deg: float) -> None:
     coil = coil + np.random.default_rng(1).normal(0.0, 0.05, coil.shape)
     q = quat_wxyz_from_rotation(rot)
     q[::3] *= -1.0
-    rows = ["time_s,sensor,x_cm,y_cm,z_cm,qw,qx,qy,qz"]
-    for ti, p, qi in zip(t, coil, q, strict=True):
-        rows.append(",".join([repr(float(ti)), "4", *(repr(float(v)) for v in (*p, *qi))]))
-    path.write_text("\n".join(rows) + "\n")
+    write_samples_csv(path, t, np.full(len(t), 4), coil, quat_wxyz=q)
 
 
 def test_offline_pivot_from_a_recording(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
