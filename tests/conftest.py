@@ -1,7 +1,8 @@
 """Shared test helpers, and the session-wide check that no test leaves a process running.
 
 Tests import the helpers by name (`from conftest import wait_for, write_samples_csv`): waiting on a
-condition, writing samples CSVs, free ports, running `graspmap` in a child process and ending one.
+condition, writing samples CSVs, a simulated session with a reference station on the object, free
+ports, running `graspmap` in a child process and ending one.
 Small real captures live in `tests/data/` (`DATA`).
 """
 
@@ -25,6 +26,12 @@ ROOT = Path(__file__).resolve().parents[1]
 DATA = Path(__file__).resolve().parent / "data"
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))  # `tools/` (scripts some tests reuse) and the packages, from anywhere
+
+from app.config import ExperimentConfig  # noqa: E402  (the packages from this tree, above)
+from app.preprocess import SamplePreprocessor  # noqa: E402
+from devices.samples import SampleBatch  # noqa: E402
+from devices.virtual import hand  # noqa: E402
+from mapping.transforms import Pose, quat_wxyz_from_rotation, rotation_from_quat_wxyz  # noqa: E402
 
 #: prctl option: orphaned descendants are re-parented to this process instead of init.
 _PR_SET_CHILD_SUBREAPER = 36
@@ -88,6 +95,82 @@ def ball_session_csv(path: Path, seconds: float = 12.0, rate_hz: float = 30.0, s
     xyz += rng.normal(scale=0.05, size=xyz.shape)
     t = np.repeat(np.arange(n) / rate_hz, 3)
     return write_samples_csv(path, t, np.tile([1, 2, 3], n), xyz)
+
+
+# ------------------------------------------------------------------- simulated sessions with a reference
+
+
+#: The reference station (on the object) and a config that maps in its frame with orientations.
+REF = 4
+REF_CFG = ExperimentConfig().replace(reference_station=REF, orientation=True)
+#: The reference sensor's mount on the object: on the bottle's base, 4.5 cm off its axis, turned 20 deg.
+MOUNT_EULER_DEG = (20.0, 0.0, 0.0)
+MOUNT_OFFSET_CM = np.array([0.0, 4.5, -1.0])
+
+
+def _small_rotations(rng: np.random.Generator, n: int, sigma_deg: float) -> np.ndarray:
+    """(n, 3, 3) rotations by rotation vectors with N(0, sigma_deg) components (tracker noise)."""
+    v = rng.normal(0.0, np.deg2rad(sigma_deg), size=(n, 3))
+    angle = np.linalg.norm(v, axis=1, keepdims=True)
+    axis = v / np.maximum(angle, 1e-300)
+    q = np.concatenate([np.cos(angle / 2), np.sin(angle / 2) * axis], axis=1)
+    return rotation_from_quat_wxyz(q)
+
+
+def reference_session(
+    moving: bool,
+    seed: int = 0,
+    duration_s: float = 90.0,
+    rate_hz: float = 15.0,
+    obj: str = "bottle",
+    ref_noise_deg: float = 0.15,
+    ref_noise_cm: float = 0.2,
+) -> tuple[SampleBatch, Pose]:
+    """Polled cycles of stations 1-3 (fingers) then 4 (reference), frame counts, quaternions.
+
+    Returns the batch and the true tracker_from_object (a stack, one pose per cycle).
+    """
+    t, st, xyz = hand.sample(obj, duration_s, rate_hz, seed=seed, moving=moving)
+    ex = hand.exploration(obj, seed=seed)
+    tt = np.unique(t)
+    n_c = len(tt)
+    if moving:
+        r, tr = hand.ObjectMotion.random(ex.obj, seed, ex.reach_s).pose_at(tt)
+        tracker_from_object = Pose(r, tr)
+    else:
+        tracker_from_object = Pose(np.repeat(np.eye(3)[None], n_c, 0), np.zeros((n_c, 3)))
+    mount = Pose.from_euler_deg(MOUNT_EULER_DEG, ex.obj.base_centre_cm + MOUNT_OFFSET_CM)
+    ref = tracker_from_object @ mount
+    rng = np.random.default_rng([seed, 99])
+    noisy_r = np.einsum("nij,njk->nik", _small_rotations(rng, n_c, ref_noise_deg), ref.rotation)
+    q_ref = quat_wxyz_from_rotation(noisy_r)
+    p_ref = ref.translation_cm + rng.normal(0.0, ref_noise_cm, (n_c, 3))
+    n_f = len(ex.stations)
+    times = np.concatenate([t.reshape(n_c, n_f), tt[:, None]], axis=1).ravel()
+    stations = np.concatenate([st.reshape(n_c, n_f), np.full((n_c, 1), REF)], axis=1).ravel()
+    pos = np.concatenate([xyz.reshape(n_c, n_f, 3), p_ref[:, None]], axis=1).reshape(-1, 3)
+    finger_q = quat_wxyz_from_rotation(ex.orientations_object(tt).reshape(-1, 3, 3)).reshape(n_c, n_f, 4)
+    quat = np.concatenate([finger_q, q_ref[:, None]], axis=1).reshape(-1, 4)
+    frame = np.repeat(np.arange(n_c, dtype=np.int64), n_f + 1)
+    return SampleBatch.from_arrays(times, stations, pos, frame=frame, quat_wxyz=quat), tracker_from_object
+
+
+def preprocess_all(
+    batch: SampleBatch, cfg: ExperimentConfig, chunk: int | None = None
+) -> tuple[np.ndarray, np.ndarray, dict[str, int], SamplePreprocessor]:
+    """All mapped (xyz (N, 3), t (N,)) through a fresh preprocessor, in chunks of `chunk` rows."""
+    pre = SamplePreprocessor(cfg)
+    xs, ts, dropped = [], [], {}
+    n = len(batch)
+    step = n if chunk is None else chunk
+    outs = [pre.process(batch.select(np.arange(s, min(n, s + step)))) for s in range(0, n, step)]
+    outs.append(pre.flush())
+    for p in outs:
+        xs.append(p.map_xyz_cm)
+        ts.append(p.map_t_s)
+        for k, v in p.dropped.items():
+            dropped[k] = dropped.get(k, 0) + v
+    return np.concatenate(xs), np.concatenate(ts), dropped, pre
 
 
 # ----------------------------------------------------------------------------------------- processes

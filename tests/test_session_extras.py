@@ -13,10 +13,8 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 import pytest
+from conftest import REF, REF_CFG, preprocess_all, reference_session
 from rerun.chunk import RrdReader
-from test_object_frame import CFG as REF_CFG
-from test_object_frame import REF, simulated_session
-from test_object_frame import run as preprocess_all
 
 from app.config import ExperimentConfig, config_to_toml
 from app.engine import IntervalMapper
@@ -99,12 +97,12 @@ def _rows(chunks: list, column: str, timeline: str = "sensor_time") -> tuple[np.
 @pytest.fixture(scope="module")
 def moving(tmp_path_factory: pytest.TempPathFactory):
     """20 s of a moving bottle, polled at 15 Hz, the last cycle cut before its reference sample."""
-    batch, wfo = simulated_session(True, seed=1, duration_s=20.0)
+    batch, tracker_from_object = reference_session(True, seed=1, duration_s=20.0)
     batch = batch.select(np.arange(len(batch) - 1))  # ends mid-cycle: 3 finger samples wait
     tmp = tmp_path_factory.mktemp("moving")
     rec = _record(tmp / "session", batch, REF_CFG)
     s = _session(REF_CFG, rec, tmp / "m.rrd")
-    return batch, wfo, s, tmp / "m.rrd"
+    return batch, tracker_from_object, s, tmp / "m.rrd"
 
 
 def test_session_maps_like_the_preprocessor_including_the_flushed_samples(moving) -> None:
@@ -121,7 +119,7 @@ def test_session_maps_like_the_preprocessor_including_the_flushed_samples(moving
 
 
 def test_object_pose_is_streamed_in_rerun_order_and_moves(moving) -> None:
-    batch, wfo, _, rrd = moving
+    batch, tracker_from_object, _, rrd = moving
     chunks = _chunks(rrd)
     t, trans = _rows(chunks["/world/object_pose"], "Transform3D:translation")
     _, quat = _rows(chunks["/world/object_pose"], "Transform3D:quaternion")
@@ -134,10 +132,10 @@ def test_object_pose_is_streamed_in_rerun_order_and_moves(moving) -> None:
     # tracker_from_object = truth (the object's pose since the start), through the x,y,z,w reorder
     idx = np.searchsorted(cycles, t_s - 1e-6)  # the cycle at each pose (ns-rounded times)
     r_got = rotation_from_quat_wxyz(quat_wxyz_from_xyzw(q_xyzw))
-    err = np.einsum("nji,njk->nik", r_got, wfo.rotation[idx])
+    err = np.einsum("nji,njk->nik", r_got, tracker_from_object.rotation[idx])
     assert rotation_angle_deg(err).max() < 1.0
-    assert rotation_angle_deg(wfo.rotation[idx]).max() > 20.0  # it does turn
-    assert np.abs(trans - wfo.translation_cm[idx]).max() < 1.0
+    assert rotation_angle_deg(tracker_from_object.rotation[idx]).max() > 20.0  # it does turn
+    assert np.abs(trans - tracker_from_object.translation_cm[idx]).max() < 1.0
     assert np.linalg.norm(trans - trans[0], axis=1).max() > 2.0  # and slide
     assert "/world/object_pose" in {
         ch.entity_path for ch in chunks["/world/object_pose"] if ch.is_static
