@@ -37,6 +37,28 @@ from mapping.transforms import Pose, quat_wxyz_from_rotation, rotation_from_quat
 _PR_SET_CHILD_SUBREAPER = 36
 
 
+#: Entity paths every streamed session has (three fingers, no reference station, no fusion).
+STREAMED_PATHS = {
+    "/world",
+    "/world/workspace",
+    "/world/fingers/thumb",
+    "/world/fingers/index",
+    "/world/fingers/middle",
+    "/world/map/occupied",
+    "/world/centroid",
+    "/world/centroid_path",
+    "/object",
+    "/object/occupied",
+    "/object/shell",
+    "/plots/occupied_cells",
+    "/plots/samples",
+    "/plots/centroid/x",
+    "/plots/centroid/y",
+    "/plots/centroid/z",
+    "/log",
+}
+
+
 # ------------------------------------------------------------------------------------------ waiting
 
 

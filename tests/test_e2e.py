@@ -11,30 +11,18 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import ball_session_csv, free_port, graspmap_argv, headless_env, run_graspmap, stop_process
+from conftest import (
+    STREAMED_PATHS,
+    ball_session_csv,
+    free_port,
+    graspmap_argv,
+    headless_env,
+    run_graspmap,
+    stop_process,
+)
 from rerun.chunk import RrdReader
 
 ROOT = Path(__file__).resolve().parents[1]
-
-STREAMED_PATHS = {
-    "/world",
-    "/world/workspace",
-    "/world/fingers/thumb",
-    "/world/fingers/index",
-    "/world/fingers/middle",
-    "/world/map/occupied",
-    "/world/centroid",
-    "/world/centroid_path",
-    "/object",
-    "/object/occupied",
-    "/object/shell",
-    "/plots/occupied_cells",
-    "/plots/samples",
-    "/plots/centroid/x",
-    "/plots/centroid/y",
-    "/plots/centroid/z",
-    "/log",
-}
 
 pytestmark = pytest.mark.slow
 

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import STREAMED_PATHS
 from rerun.chunk import RrdReader
 
 from app.config import ConfigError, ExperimentConfig
@@ -23,26 +24,6 @@ from app.streaming import (
     probability_colours,
 )
 from devices.samples import DeviceEvent, SampleBatch
-
-EXPECTED_PATHS = {
-    "/world",
-    "/world/workspace",
-    "/world/fingers/thumb",
-    "/world/fingers/index",
-    "/world/fingers/middle",
-    "/world/map/occupied",
-    "/world/centroid",
-    "/world/centroid_path",
-    "/object",
-    "/object/occupied",
-    "/object/shell",
-    "/plots/occupied_cells",
-    "/plots/samples",
-    "/plots/centroid/x",
-    "/plots/centroid/y",
-    "/plots/centroid/z",
-    "/log",
-}
 
 
 def _args(*argv: str) -> argparse.Namespace:
@@ -104,7 +85,7 @@ def test_every_entity_path_and_both_timelines(tmp_path: Path) -> None:
         )
         streamer.close()
     chunks = _chunks(rrd)
-    assert set(chunks) >= EXPECTED_PATHS
+    assert set(chunks) >= STREAMED_PATHS
     assert {"/world/map/sources/thumb", "/world/object_pose"} <= set(chunks)
     timelines = {name for cs in chunks.values() for ch in cs for name in ch.timeline_names}
     assert {"sensor_time", "update"} <= timelines
