@@ -16,6 +16,7 @@ included.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import queue
 import threading
@@ -493,7 +494,7 @@ class AcquisitionThread:
                     )
                 )
         if self._offset_s:
-            batch = _shift_time(batch, self._offset_s)
+            batch = dataclasses.replace(batch, t_s=batch.t_s + self._offset_s)
         self._t_last = max(self._t_last if self._t_last is not None else -np.inf, float(np.max(batch.t_s)))
         self._host_last = now
         self._last_sample_t = now
@@ -605,19 +606,3 @@ class AcquisitionThread:
         for listener in self.listeners:
             listener.on_event(ev)
         self._pending.append(ev)
-
-
-def _shift_time(batch: SampleBatch, offset_s: float) -> SampleBatch:
-    return SampleBatch(
-        t_s=batch.t_s + offset_s,
-        station=batch.station,
-        xyz_cm=batch.xyz_cm,
-        frame=batch.frame,
-        flags=batch.flags,
-        distortion=batch.distortion,
-        stylus=batch.stylus,
-        sync=batch.sync,
-        host_t_s=batch.host_t_s,
-        quat_wxyz=batch.quat_wxyz,
-        euler_deg=batch.euler_deg,
-    )

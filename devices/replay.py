@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
 import time
@@ -109,7 +110,7 @@ class ReplaySource:
             end = int(np.searchsorted(self._due, elapsed, side="right"))
             end = max(self._i + 1, min(end, self._i + self.batch_size, n))
         out = self._batch.select(slice(self._i, end))  # type: ignore[arg-type]
-        out = _with_host_time(out, time.monotonic())
+        out = dataclasses.replace(out, host_t_s=np.full(len(out), time.monotonic()))
         self._i = end
         if self._i >= n:
             self.exhausted = True
@@ -133,19 +134,3 @@ class ReplaySource:
         self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
     ) -> None:
         self.close()
-
-
-def _with_host_time(batch: SampleBatch, host_t_s: float) -> SampleBatch:
-    return SampleBatch(
-        t_s=batch.t_s,
-        station=batch.station,
-        xyz_cm=batch.xyz_cm,
-        frame=batch.frame,
-        flags=batch.flags,
-        distortion=batch.distortion,
-        stylus=batch.stylus,
-        sync=batch.sync,
-        host_t_s=np.full(len(batch), host_t_s),
-        quat_wxyz=batch.quat_wxyz,
-        euler_deg=batch.euler_deg,
-    )

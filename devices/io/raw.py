@@ -6,6 +6,7 @@ raw.bin as it is read; `devices.io.recorder`).
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 from devices.errors import RecordingError
@@ -83,18 +84,6 @@ def redecode_raw(session_dir: str | Path) -> SampleBatch:
                 records.append(x)
         batch = records_to_batch(records, rate_hz=float(rate))
         if offset_s:
-            batch = SampleBatch(
-                t_s=batch.t_s + offset_s,
-                station=batch.station,
-                xyz_cm=batch.xyz_cm,
-                frame=batch.frame,
-                flags=batch.flags,
-                distortion=batch.distortion,
-                stylus=batch.stylus,
-                sync=batch.sync,
-                host_t_s=batch.host_t_s,
-                quat_wxyz=batch.quat_wxyz,
-                euler_deg=batch.euler_deg,
-            )
+            batch = dataclasses.replace(batch, t_s=batch.t_s + offset_s)
         batches.append(batch)
     return SampleBatch.concat(batches)
