@@ -205,6 +205,24 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
+def listen_addresses(port: int) -> set[str]:
+    """Local addresses (dotted IPv4 or "::"-style hex for IPv6) listening on TCP `port` (Linux)."""
+    found: set[str] = set()
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        if not Path(table).exists():
+            continue
+        for line in Path(table).read_text().splitlines()[1:]:
+            fields = line.split()
+            addr, hexport = fields[1].split(":")
+            if int(hexport, 16) != port or fields[3] != "0A":  # 0A = LISTEN
+                continue
+            if len(addr) == 8:
+                found.add(socket.inet_ntoa(bytes.fromhex(addr)[::-1]))
+            else:
+                found.add("ipv6:" + addr)
+    return found
+
+
 def headless_env() -> dict[str, str]:
     """This environment without a display, and with the source tree importable."""
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}

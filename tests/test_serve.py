@@ -12,29 +12,11 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import ROOT, free_port, process_ended
+from conftest import ROOT, free_port, listen_addresses, process_ended
 
 from app.config import ConfigError, ExperimentConfig
 from app.sinks import add_sink_args, check_bind, open_output
 from app.streaming import make_blueprint
-
-
-def listen_addresses(port: int) -> set[str]:
-    """Local addresses (dotted IPv4 or "::"-style hex for IPv6) listening on TCP `port` (Linux)."""
-    found: set[str] = set()
-    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
-        if not Path(table).exists():
-            continue
-        for line in Path(table).read_text().splitlines()[1:]:
-            fields = line.split()
-            addr, hexport = fields[1].split(":")
-            if int(hexport, 16) != port or fields[3] != "0A":  # 0A = LISTEN
-                continue
-            if len(addr) == 8:
-                found.add(socket.inet_ntoa(bytes.fromhex(addr)[::-1]))
-            else:
-                found.add("ipv6:" + addr)
-    return found
 
 
 def _args(*argv: str) -> argparse.Namespace:

@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
-from test_serve import _free, _gone, listen_addresses
+from conftest import free_port, listen_addresses, process_ended
 
 from app.config import ExperimentConfig
 from app.sinks import add_sink_args, open_output
@@ -74,7 +74,7 @@ def test_sigterm_stops_the_server_and_removes_the_temporary_folder(tmp_path: Pat
     rrd = _small_rrd(tmp_path / "v.rrd")
     tmpdir = tmp_path / "tmp"
     tmpdir.mkdir()
-    grpc, web = _free(), _free()
+    grpc, web = free_port(), free_port()
     proc = subprocess.Popen(
         [
             sys.executable,
@@ -105,7 +105,7 @@ def test_sigterm_stops_the_server_and_removes_the_temporary_folder(tmp_path: Pat
         assert kids and any(tmpdir.iterdir())  # the server runs; the blueprint folder exists
         proc.send_signal(signal.SIGTERM)
         proc.wait(20)
-        assert all(_gone(k) for k in kids), "the rerun server outlived `graspmap view`"
+        assert all(process_ended(k) for k in kids), "the rerun server outlived `graspmap view`"
         assert listen_addresses(web) == set() and listen_addresses(grpc) == set()
         assert list(tmpdir.iterdir()) == []
     finally:
