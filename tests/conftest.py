@@ -18,6 +18,7 @@ import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pytest
@@ -32,6 +33,9 @@ from app.preprocess import SamplePreprocessor  # noqa: E402
 from devices.samples import SampleBatch  # noqa: E402
 from devices.virtual import hand  # noqa: E402
 from mapping.transforms import Pose, quat_wxyz_from_rotation, rotation_from_quat_wxyz  # noqa: E402
+
+if TYPE_CHECKING:
+    from devices.driver import LibertyDriver
 
 #: prctl option: orphaned descendants are re-parented to this process instead of init.
 _PR_SET_CHILD_SUBREAPER = 36
@@ -193,6 +197,21 @@ def preprocess_all(
         for k, v in p.dropped.items():
             dropped[k] = dropped.get(k, 0) + v
     return np.concatenate(xs), np.concatenate(ts), dropped, pre
+
+
+# ------------------------------------------------------------------------------------ reading a driver
+
+
+def read_n(driver: LibertyDriver, n: int, timeout_s: float = 5.0) -> SampleBatch:
+    """At least `n` samples read from an open driver; AssertionError after `timeout_s` wall seconds."""
+    batches: list[SampleBatch] = []
+    end = time.monotonic() + timeout_s
+    while sum(len(b) for b in batches) < n:
+        assert time.monotonic() < end, f"fewer than {n} samples in {timeout_s} s"
+        b = driver.read(0.2)
+        if b is not None:
+            batches.append(b)
+    return SampleBatch.concat(batches)
 
 
 # ----------------------------------------------------------------------------------------- processes

@@ -14,11 +14,10 @@ from collections.abc import Iterator
 
 import numpy as np
 import pytest
-from conftest import wait_for
+from conftest import read_n, wait_for
 
 from devices.driver import LibertyDriver, link_budget, output_items, url_has_baud
 from devices.errors import ConfigurationError, DeviceError, LinkError
-from devices.samples import SampleBatch
 
 FAST = {"settle_s": 0.05, "command_gap_s": 0.01, "timeout_s": 0.5}
 WHOAMI = "Polhemus LIBERTY 8-station system\r\nFirmware 1.2.3\r\n"
@@ -261,17 +260,6 @@ def fake(model: str) -> Iterator[FakeLiberty]:
     unit = FakeLiberty(tag=MODEL_TAGS[model])
     yield unit
     unit.close()
-
-
-def read_n(driver: LibertyDriver, n: int, timeout_s: float = 5.0) -> SampleBatch:
-    batches: list[SampleBatch] = []
-    end = time.monotonic() + timeout_s
-    while sum(len(b) for b in batches) < n:
-        assert time.monotonic() < end, f"fewer than {n} samples in {timeout_s} s"
-        b = driver.read(0.2)
-        if b is not None:
-            batches.append(b)
-    return SampleBatch.concat(batches)
 
 
 # --------------------------------------------------------------------------- pure parts

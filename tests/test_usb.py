@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 import pytest
 import serial
+from conftest import read_n
 
 from app.cli import main
 from devices import urlhandler
@@ -40,17 +41,6 @@ def usb_bus(*units: VirtualUsbUnit) -> Iterator[tuple[str, VirtualUsbBackend]]:
         yield name, backend
     finally:
         liberty_usb.unregister_backend(name)
-
-
-def read_n(driver: LibertyDriver, n: int, timeout_s: float = 10.0) -> SampleBatch:
-    batches: list[SampleBatch] = []
-    end = time.monotonic() + timeout_s
-    while sum(len(b) for b in batches) < n:
-        assert time.monotonic() < end, f"fewer than {n} samples in {timeout_s} s"
-        b = driver.read(0.2)
-        if b is not None:
-            batches.append(b)
-    return SampleBatch.concat(batches)
 
 
 def test_units_are_listed_and_picked_by_serial_or_bus_address() -> None:
@@ -90,11 +80,11 @@ def test_driver_over_usb_polled_and_continuous(model: str) -> None:
         with LibertyDriver(f"liberty-usb://U1?backend={name}", rate_hz=30.0, **FAST) as d:
             assert d.frame_tag == {"standard": b"LY", "hst": b"AP"}[model]
             assert d.whoami is not None and d.whoami.stations == 3
-            batch = read_n(d, 30)
+            batch = read_n(d, 30, timeout_s=10.0)
             assert set(batch.station.tolist()) == {1, 2, 3}
             assert np.all(np.isfinite(batch.xyz_cm))
         with LibertyDriver(f"liberty-usb://U1?backend={name}", continuous_hz=240, **FAST) as d:
-            batch = read_n(d, 3 * 240)
+            batch = read_n(d, 3 * 240, timeout_s=10.0)
             assert d.missed_frames == 0 and d._decoder.skipped_bytes == 0
 
 
