@@ -28,7 +28,9 @@ from typing import Any
 
 import usb.core
 import usb.util
-from serial.serialutil import PortNotOpenError, SerialBase, SerialException
+from serial.serialutil import PortNotOpenError, SerialException
+
+from devices.urlhandler.lineless import LinelessSerial
 
 log = logging.getLogger(__name__)
 
@@ -208,7 +210,7 @@ def _is_gone(err: usb.core.USBError) -> bool:
     return err.backend_error_code == _LIBUSB_ERROR_NO_DEVICE or err.errno in _NO_DEVICE_ERRNOS
 
 
-class Serial(SerialBase):
+class Serial(LinelessSerial):
     """A pyserial port on a USB Liberty (see the module docstring for the URL)."""
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
@@ -364,28 +366,3 @@ class Serial(SerialBase):
 
     def cancel_write(self) -> None:
         """Writes are bounded by WRITE_TIMEOUT_MS."""
-
-    def _update_break_state(self) -> None:
-        """No break condition on USB."""
-
-    def _update_rts_state(self) -> None:
-        """No handshake lines on USB."""
-
-    def _update_dtr_state(self) -> None:
-        """No handshake lines on USB."""
-
-    @property
-    def cts(self) -> bool:
-        return True
-
-    @property
-    def dsr(self) -> bool:
-        return True
-
-    @property
-    def ri(self) -> bool:
-        return False
-
-    @property
-    def cd(self) -> bool:
-        return True

@@ -14,9 +14,10 @@ import time
 import urllib.parse
 from typing import Any
 
-from serial.serialutil import PortNotOpenError, SerialBase, SerialException
+from serial.serialutil import PortNotOpenError, SerialException
 
 from devices.errors import DeviceError
+from devices.urlhandler.lineless import LinelessSerial
 from devices.virtual.device import Faults, VirtualLiberty
 
 _UNITS: dict[str, VirtualLiberty] = {}
@@ -90,7 +91,7 @@ def parse_url(url: str) -> tuple[dict[str, Any], str | None]:
     return kw, unit
 
 
-class Serial(SerialBase):
+class Serial(LinelessSerial):
     """A pyserial port whose far end is a `VirtualLiberty` (see the module docstring for options).
 
     `.device` is the unit (ground truth for tests). With the drop fault, reads and writes raise
@@ -176,28 +177,3 @@ class Serial(SerialBase):
 
     def cancel_write(self) -> None:
         """Writes never block."""
-
-    def _update_break_state(self) -> None:
-        """No break line on the virtual unit."""
-
-    def _update_rts_state(self) -> None:
-        """No handshake lines on the virtual unit."""
-
-    def _update_dtr_state(self) -> None:
-        """No handshake lines on the virtual unit."""
-
-    @property
-    def cts(self) -> bool:
-        return True
-
-    @property
-    def dsr(self) -> bool:
-        return True
-
-    @property
-    def ri(self) -> bool:
-        return False
-
-    @property
-    def cd(self) -> bool:
-        return True
