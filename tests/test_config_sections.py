@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import ROOT
 
 from app.config import (
     _FIELDS,
@@ -19,8 +20,6 @@ from app.config import (
     load_config,
     need_memory,
 )
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def _load(tmp_path: Path, text: str | bytes) -> ExperimentConfig:

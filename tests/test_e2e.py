@@ -22,8 +22,6 @@ from conftest import (
 )
 from rerun.chunk import RrdReader
 
-ROOT = Path(__file__).resolve().parents[1]
-
 pytestmark = pytest.mark.slow
 
 

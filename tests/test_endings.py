@@ -13,7 +13,7 @@ import tomllib
 from pathlib import Path
 
 import numpy as np
-from conftest import ball_session_csv
+from conftest import ROOT, ball_session_csv
 
 from app.config import ExperimentConfig, config_to_toml
 from app.engine import IntervalMapper
@@ -21,8 +21,6 @@ from app.pipeline import Outputs, Session
 from app.streaming import RerunStreamer
 from devices.io.recorder import SessionRecorder
 from devices.replay import ReplaySource
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 class _InterruptedWhileClosing(SessionRecorder):

@@ -6,13 +6,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import ROOT
 
 from app.cli import main
 from app.config import ExperimentConfig
 from app.engine import IntervalMapper, batch_from_arrays, map_batches
 from devices.io.csv import load_samples
 
-ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "recordings" / "sample-bottle-90s"
 
 

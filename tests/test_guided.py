@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import ROOT
 from rerun.chunk import RrdReader
 
 from app.cli import main
@@ -16,8 +17,6 @@ from devices.errors import ConfigurationError
 from devices.virtual.device import VirtualLiberty
 from devices.virtual.hand import GuidedExploration, exploration, guided_exploration
 from devices.virtual.objects import get_object
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def _top_guide(t_s: float) -> tuple[tuple[float, float, float], tuple[float, float, float], float]:

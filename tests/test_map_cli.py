@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import run_graspmap, write_samples_csv
+from conftest import ROOT, run_graspmap, write_samples_csv
 
 from app.cli import main
 from app.export import probability_grid
@@ -14,7 +14,6 @@ from mapping.grid import GridSpec, ProbabilisticMap
 from mapping.pointcloud import read_cloud
 from mapping.sensor_models import PaperModel
 
-ROOT = Path(__file__).resolve().parents[1]
 ORIGIN = np.array([12.5, -17.5, -33.0])
 CENTRE = np.array([30.0, 0.0, -15.0])  # tracker frame; workspace (17.5, 17.5, 18.0)
 

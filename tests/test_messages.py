@@ -11,12 +11,11 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import ROOT
 
 from devices.errors import RecordingError
 from devices.io.csv import load_samples
 from devices.virtual.server import VirtualLibertyServer
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def graspmap(*argv: str, timeout: float = 180) -> subprocess.CompletedProcess[str]:

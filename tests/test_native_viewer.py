@@ -15,9 +15,8 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import ROOT
 from rerun.chunk import RrdReader
-
-ROOT = Path(__file__).resolve().parents[1]
 
 pytestmark = pytest.mark.slow
 

@@ -11,12 +11,12 @@ import sys
 import tomllib
 from pathlib import Path
 
+from conftest import ROOT
+
 from app.commands._session_args import format_summary
 from app.config import ExperimentConfig, config_to_toml
 from devices.io.recorder import SessionRecorder
 from devices.samples import DeviceEvent
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_replay_without_record_saves_beside_the_recording_and_says_where(tmp_path: Path) -> None:

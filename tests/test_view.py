@@ -12,13 +12,11 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import free_port, listen_addresses, process_ended
+from conftest import ROOT, free_port, listen_addresses, process_ended
 
 from app.config import ExperimentConfig
 from app.sinks import add_sink_args, open_output
 from app.streaming import RerunStreamer, make_blueprint
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def _env(tmpdir: Path) -> dict[str, str]:
