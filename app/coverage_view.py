@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mapping.contacts import ContactSet
+from mapping.contacts import ContactSet, thin
 from mapping.coverage import CoverageEstimate, estimate
 from mapping.surface import SurfaceMesh, reconstruct
 from mapping.workspace import Workspace
@@ -27,6 +27,10 @@ COVERAGE_MAX_LOAD = 0.15
 #: time (1-2 s on a 90 s exploration).
 SURFACE_PERIOD_S = 10.0
 SURFACE_MAX_LOAD = 0.1
+#: A live rebuild meshes at most this many contacts (re-thinned to coarser voxels beyond it), so its
+#: cost stays bounded however long and wide the session (16 stations for 10 minutes leave tens of
+#: thousands, whose mesh takes tens of seconds); the `--surface` file at the end uses every contact.
+LIVE_SURFACE_MAX_CONTACTS = 2500
 
 
 class SharedSuggestion:
@@ -110,6 +114,7 @@ class LiveCoverage:
         self._surf_wall = -math.inf
         self._surf_t = 0.0  # the first mesh after one period: early contacts make little of a surface
         self._surf_samples = -1
+        self._surf_full = False  # the latest mesh was built from every contact
 
     def place(self, workspace: Workspace) -> None:
         """The workspace whose frame the contacts are given in."""
@@ -167,7 +172,9 @@ class LiveCoverage:
             due = t_s - self._surf_t >= self.surface_period_s - 1e-9 and now - self._surf_wall >= wall_gap
             if final or due:
                 self._surf_t, self._surf_wall, self._surf_samples = t_s, now, n
-                new_surf = reconstruct(self.contacts.points(), thinned=True, up=self.up)
+                points = self.live_surface_contacts()
+                self._surf_full = points.shape[0] == len(self.contacts)
+                new_surf = reconstruct(points, thinned=True, up=self.up)
                 self._surf_cost_s = time.monotonic() - now
                 self.surface = new_surf
         return CoverageUpdate(new_est, new_surf)
@@ -176,9 +183,21 @@ class LiveCoverage:
         if self.guide is not None:
             self.guide.publish(est, self.workspace)
 
+    def live_surface_contacts(self) -> np.ndarray:
+        """(M, 3) the contacts a live rebuild meshes: all of them, or voxel means of coarser voxels
+        once there are more than `LIVE_SURFACE_MAX_CONTACTS`."""
+        points = self.contacts.points()
+        voxel_cm = self.contacts.voxel_cm
+        while points.shape[0] > LIVE_SURFACE_MAX_CONTACTS:
+            voxel_cm *= 1.5
+            points = thin(points, voxel_cm)
+        return points
+
     def final_surface(self) -> SurfaceMesh:
-        """The surface of every contact (built now if the last update did not build it)."""
-        if self.surface is None or self._surf_samples != self.contacts.samples:
+        """The surface of every contact (built now if the last update did not build it from all of
+        them)."""
+        if self.surface is None or self._surf_samples != self.contacts.samples or not self._surf_full:
             self.surface = reconstruct(self.contacts.points(), thinned=True, up=self.up)
             self._surf_samples = self.contacts.samples
+            self._surf_full = True
         return self.surface

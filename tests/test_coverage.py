@@ -151,3 +151,28 @@ def test_the_estimate_is_within_ten_points_of_the_truth_on_every_virtual_object(
         assert r.worst_points() <= 10.0, (r.obj, r.estimated, r.truth)
         assert r.worst_points(table=True) <= 10.0, (r.obj, r.estimated_table, r.truth)
         assert all(0.0 <= v <= 1.0 for v in r.estimated + r.truth)
+
+
+def test_a_live_surface_meshes_a_bounded_number_of_contacts_and_the_final_one_all(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from app import coverage_view
+    from app.coverage_view import LIVE_SURFACE_MAX_CONTACTS, LiveCoverage
+
+    live = LiveCoverage()
+    live.add(_ball(200_000, np.random.default_rng(3)))  # touched densely all over
+    assert len(live.contacts) > 2 * LIVE_SURFACE_MAX_CONTACTS
+    assert live.live_surface_contacts().shape[0] <= LIVE_SURFACE_MAX_CONTACTS
+    built: list[int] = []
+    real = coverage_view.reconstruct
+
+    def counting(points: np.ndarray, **kw: object) -> object:
+        built.append(int(np.asarray(points).shape[0]))
+        return real(points, **kw)
+
+    monkeypatch.setattr(coverage_view, "reconstruct", counting)
+    live.at_update(coverage_view.SURFACE_PERIOD_S)
+    final = live.final_surface()
+    assert built[0] <= LIVE_SURFACE_MAX_CONTACTS  # the live rebuild
+    assert built[-1] == len(live.contacts)  # the --surface file: every contact
+    assert final.triangles.shape[0] > 0
