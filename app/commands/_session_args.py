@@ -221,6 +221,35 @@ def format_summary(
     return "\n".join(lines)
 
 
+def driver_source(
+    url: str, cfg: ExperimentConfig, *, rate_hz: float | None = None
+) -> Callable[[Any | None], Callable[[], Any]]:
+    """`make_source` for `run_session`: a Liberty driver on `url` set up from `cfg` (its stations,
+    output, hemisphere, stall limits), polling at `rate_hz` (default `cfg.rate_hz`) unless the config
+    streams; the recorder, when there is one, receives every raw byte."""
+    from devices.driver import LibertyDriver
+
+    poll_hz = cfg.rate_hz if rate_hz is None else rate_hz
+
+    def make_source(recorder: Any | None) -> Callable[[], Any]:
+        raw = recorder.on_raw if recorder is not None else None
+        return lambda: LibertyDriver(
+            url,
+            stations=cfg.stations,
+            baud=cfg.baud,
+            rate_hz=poll_hz,
+            continuous_hz=cfg.continuous_hz,
+            orientation=cfg.needs_orientation,
+            contact=cfg.contact,
+            hemisphere=cfg.hemisphere,
+            raw_sink=raw,
+            stall_s=cfg.stall_s,
+            give_up_s=cfg.give_up_s,
+        )
+
+    return make_source
+
+
 def run_session(
     name: str,
     args: argparse.Namespace,

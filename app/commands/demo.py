@@ -9,7 +9,7 @@ import argparse
 import logging
 from typing import Any
 
-from app.commands._session_args import add_session_args, run_session, session_config
+from app.commands._session_args import add_session_args, driver_source, run_session, session_config
 from app.config import ConfigError, ExperimentConfig
 from app.coverage_view import SharedSuggestion
 
@@ -107,7 +107,6 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     """Run the demo session; `--seconds` counts simulated (device) seconds."""
-    from devices.driver import LibertyDriver
     from devices.virtual.device import Faults
     from devices.virtual.server import VirtualLibertyServer
 
@@ -148,21 +147,7 @@ def run(args: argparse.Namespace) -> int:
                 f"or --continuous 240"
             )
 
-        def make_source(recorder: Any | None) -> Any:
-            raw = recorder.on_raw if recorder is not None else None
-            return lambda: LibertyDriver(
-                server.url,
-                stations=cfg.stations,
-                baud=cfg.baud,
-                rate_hz=poll_hz,
-                continuous_hz=cfg.continuous_hz,
-                orientation=cfg.needs_orientation,
-                contact=cfg.contact,
-                hemisphere=cfg.hemisphere,
-                raw_sink=raw,
-                stall_s=cfg.stall_s,
-                give_up_s=cfg.give_up_s,
-            )
+        make_source = driver_source(server.url, cfg, rate_hz=poll_hz)
 
         moving = ", moving" if args.moving else ""
         guided = ", guided" if guide is not None else ""

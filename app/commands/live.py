@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from app.commands._session_args import add_session_args, run_session, session_config
+from app.commands._session_args import add_session_args, driver_source, run_session, session_config
 
 #: How far past --seconds of wall-clock time a live session may run (the unit's set-up, ~1 s).
 WALL_GRACE_S = 2.0
@@ -42,28 +42,12 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     """Run the live session; `reference_station` and `contact` in --config switch on object-frame
     mapping (the driver asks for quaternions) and contact gating (the driver asks for item 10/12)."""
-    from devices.driver import LibertyDriver
-
     cfg = session_config(args, baud=args.baud, rate_hz=args.rate, continuous_hz=args.continuous)
     if cfg.reference_station is not None and not cfg.orientation:
         # object-frame mapping needs the reference sensor's orientation (item 7)
         cfg = cfg.replace(orientation=True)
 
-    def make_source(recorder: Any | None) -> Any:
-        raw = recorder.on_raw if recorder is not None else None
-        return lambda: LibertyDriver(
-            args.port,
-            stations=cfg.stations,
-            baud=cfg.baud,
-            rate_hz=cfg.rate_hz,
-            continuous_hz=cfg.continuous_hz,
-            orientation=cfg.needs_orientation,
-            contact=cfg.contact,
-            hemisphere=cfg.hemisphere,
-            raw_sink=raw,
-            stall_s=cfg.stall_s,
-            give_up_s=cfg.give_up_s,
-        )
+    make_source = driver_source(args.port, cfg)
 
     # --seconds counts device time, and wall-clock time too: a unit whose clock never starts (or
     # that sends nothing) cannot keep the session going past it
