@@ -115,6 +115,11 @@ class LiveCoverage:
         self._surf_t = 0.0  # the first mesh after one period: early contacts make little of a surface
         self._surf_samples = -1
         self._surf_full = False  # the latest mesh was built from every contact
+        # a live rebuild runs in a thread of its own, so the mapping loop never waits for a mesh;
+        # its result (mesh, built from every contact, cost s) or error waits here for the next update
+        self._builder: threading.Thread | None = None
+        self._built: tuple[SurfaceMesh, bool, float] | BaseException | None = None
+        self._built_lock = threading.Lock()
 
     def place(self, workspace: Workspace) -> None:
         """The workspace whose frame the contacts are given in."""
@@ -165,19 +170,61 @@ class LiveCoverage:
             self._est_cost_s = time.monotonic() - now
             self.estimate = new_est
             self._publish(new_est)
-        new_surf = None
+        if final and self._builder is not None:
+            self._builder.join()  # the last mesh waits for nothing else, and nothing outlives the session
+        new_surf = self._take_built()
         if self.want_surface and n != self._surf_samples and len(self.contacts):
             now = time.monotonic()
             wall_gap = self._surf_cost_s / SURFACE_MAX_LOAD
             due = t_s - self._surf_t >= self.surface_period_s - 1e-9 and now - self._surf_wall >= wall_gap
-            if final or due:
+            if final:
                 self._surf_t, self._surf_wall, self._surf_samples = t_s, now, n
                 points = self.live_surface_contacts()
                 self._surf_full = points.shape[0] == len(self.contacts)
                 new_surf = reconstruct(points, thinned=True, up=self.up)
                 self._surf_cost_s = time.monotonic() - now
                 self.surface = new_surf
+            elif due and self._builder is None:
+                self._surf_t, self._surf_wall, self._surf_samples = t_s, now, n
+                points = self.live_surface_contacts()
+                self._builder = threading.Thread(
+                    target=self._build,
+                    args=(points, points.shape[0] == len(self.contacts)),
+                    name="graspmap-surface",
+                    daemon=True,
+                )
+                self._builder.start()
         return CoverageUpdate(new_est, new_surf)
+
+    def _build(self, points: np.ndarray, full: bool) -> None:
+        """The builder thread: one mesh of `points` (M, 3), left for the next update."""
+        t0 = time.monotonic()
+        try:
+            result: tuple[SurfaceMesh, bool, float] | BaseException = (
+                reconstruct(points, thinned=True, up=self.up),
+                full,
+                time.monotonic() - t0,
+            )
+        except Exception as err:  # handed to the mapping loop, which raises it
+            result = err
+        with self._built_lock:
+            self._built = result
+
+    def _take_built(self) -> SurfaceMesh | None:
+        """The mesh a finished background build left (None when none is ready); its error, raised."""
+        if self._builder is None or self._builder.is_alive():
+            return None
+        self._builder.join()
+        self._builder = None
+        with self._built_lock:
+            result, self._built = self._built, None
+        if result is None:
+            return None
+        if isinstance(result, BaseException):
+            raise result
+        mesh, self._surf_full, self._surf_cost_s = result
+        self.surface = mesh
+        return mesh
 
     def _publish(self, est: CoverageEstimate | None) -> None:
         if self.guide is not None:
@@ -196,6 +243,9 @@ class LiveCoverage:
     def final_surface(self) -> SurfaceMesh:
         """The surface of every contact (built now if the last update did not build it from all of
         them)."""
+        if self._builder is not None:
+            self._builder.join()
+            self._take_built()
         if self.surface is None or self._surf_samples != self.contacts.samples or not self._surf_full:
             self.surface = reconstruct(self.contacts.points(), thinned=True, up=self.up)
             self._surf_samples = self.contacts.samples

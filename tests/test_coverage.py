@@ -4,9 +4,11 @@ the contact thinning and stray filter they stand on; the judged against the virt
 from __future__ import annotations
 
 import math
+import threading
 
 import numpy as np
 import pytest
+from conftest import wait_for
 
 from app.coverage_eval import coverage_rows
 from mapping.contacts import ContactSet, kept_mask, thin
@@ -176,3 +178,34 @@ def test_a_live_surface_meshes_a_bounded_number_of_contacts_and_the_final_one_al
     assert built[0] <= LIVE_SURFACE_MAX_CONTACTS  # the live rebuild
     assert built[-1] == len(live.contacts)  # the --surface file: every contact
     assert final.triangles.shape[0] > 0
+
+
+def test_a_live_rebuild_runs_beside_the_mapping_loop_and_lands_at_a_later_update(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from app import coverage_view
+    from app.coverage_view import LiveCoverage
+
+    live = LiveCoverage()
+    live.add(_ball(3000, np.random.default_rng(4)))
+    release = threading.Event()
+    real = coverage_view.reconstruct
+
+    def slow(points: np.ndarray, **kw: object) -> object:
+        assert release.wait(10.0), "the test never released the build"
+        return real(points, **kw)
+
+    monkeypatch.setattr(coverage_view, "reconstruct", slow)
+    first = live.at_update(coverage_view.SURFACE_PERIOD_S)  # starts the build, does not wait for it
+    assert first.surface is None and live.surface is None
+    release.set()
+    landed: list[object] = []
+
+    def next_update_has_a_mesh() -> bool:
+        mesh = live.at_update(coverage_view.SURFACE_PERIOD_S + 1.0).surface
+        if mesh is not None:
+            landed.append(mesh)
+        return bool(landed)
+
+    wait_for(next_update_has_a_mesh, timeout_s=10.0, what="the background mesh")
+    assert landed[0] is live.surface and live.surface.triangles.shape[0] > 0
