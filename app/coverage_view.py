@@ -11,8 +11,9 @@ from __future__ import annotations
 import math
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -21,7 +22,8 @@ from mapping.coverage import CoverageEstimate, estimate
 from mapping.surface import SurfaceMesh, reconstruct
 from mapping.workspace import Workspace
 
-#: The coverage estimate (about 0.1-0.3 s) takes at most this share of the mapping loop's wall time.
+#: The coverage estimate (about 0.1-0.3 s, in a thread beside the mapping loop) runs at most this
+#: share of the wall time.
 COVERAGE_MAX_LOAD = 0.15
 #: The surface mesh is rebuilt every this many device seconds, within SURFACE_MAX_LOAD of the wall
 #: time (1-2 s on a 90 s exploration).
@@ -73,6 +75,58 @@ class SharedSuggestion:
             return self._value
 
 
+def _estimate(points: np.ndarray, up: np.ndarray, table_cm: float | None) -> CoverageEstimate:
+    return estimate(points, up=up, table_cm=table_cm)
+
+
+def _mesh(points: np.ndarray, full: bool, up: np.ndarray) -> tuple[SurfaceMesh, bool]:
+    return reconstruct(points, thinned=True, up=up), full
+
+
+class _Background:
+    """One computation at a time in a thread of its own; its result, with its cost in wall seconds,
+    waits for the mapping loop to take it (an error is raised there)."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self._thread: threading.Thread | None = None
+        self._result: tuple[Any, float] | BaseException | None = None
+        self._lock = threading.Lock()
+
+    @property
+    def busy(self) -> bool:
+        """A computation was started and not yet taken."""
+        return self._thread is not None
+
+    def start(self, fn: Callable[..., Any], *args: Any) -> None:
+        """Run `fn(*args)` in the background."""
+
+        def run() -> None:
+            t0 = time.monotonic()
+            try:
+                result: tuple[Any, float] | BaseException = (fn(*args), time.monotonic() - t0)
+            except Exception as err:  # handed to the mapping loop, which raises it
+                result = err
+            with self._lock:
+                self._result = result
+
+        self._thread = threading.Thread(target=run, name=self.name, daemon=True)
+        self._thread.start()
+
+    def take(self, *, wait: bool = False) -> tuple[Any, float] | None:
+        """(result, cost s) of the finished computation, or None (nothing started, or still running
+        and not `wait`)."""
+        if self._thread is None or (self._thread.is_alive() and not wait):
+            return None
+        self._thread.join()
+        self._thread = None
+        with self._lock:
+            result, self._result = self._result, None
+        if isinstance(result, BaseException):
+            raise result
+        return result
+
+
 @dataclass(frozen=True)
 class CoverageUpdate:
     """What changed at one map update: a new estimate and/or a new surface (None: not recomputed)."""
@@ -115,11 +169,10 @@ class LiveCoverage:
         self._surf_t = 0.0  # the first mesh after one period: early contacts make little of a surface
         self._surf_samples = -1
         self._surf_full = False  # the latest mesh was built from every contact
-        # a live rebuild runs in a thread of its own, so the mapping loop never waits for a mesh;
-        # its result (mesh, built from every contact, cost s) or error waits here for the next update
-        self._builder: threading.Thread | None = None
-        self._built: tuple[SurfaceMesh, bool, float] | BaseException | None = None
-        self._built_lock = threading.Lock()
+        # live estimates and rebuilds run in threads of their own, so the mapping loop never waits
+        # for them; the next update takes what they made
+        self._estimator = _Background("graspmap-coverage")
+        self._builder = _Background("graspmap-surface")
 
     def place(self, workspace: Workspace) -> None:
         """The workspace whose frame the contacts are given in."""
@@ -158,71 +211,55 @@ class LiveCoverage:
         return "" if est is None or est.suggestion is None else est.suggestion.hint
 
     def at_update(self, t_s: float, *, final: bool = False) -> CoverageUpdate:
-        """Recompute what is due at an update at device time `t_s` (everything at the final one)."""
+        """Take what the background work finished and start what is due at an update at device time
+        `t_s`; the final update waits for that work and brings both up to every contact."""
         n = self.contacts.samples
+        new_est = self._take_estimate(wait=final)
+        new_surf = self._take_surface(wait=final)
         now = time.monotonic()
-        new_est = None
         est_due = final or now - self._est_wall >= self._est_cost_s / COVERAGE_MAX_LOAD
-        if est_due and n != self._est_samples and len(self.contacts):
-            self._est_wall = now
-            self._est_samples = n
-            new_est = estimate(self.contacts.points(), up=self.up, table_cm=self.table_ws_cm)
-            self._est_cost_s = time.monotonic() - now
-            self.estimate = new_est
-            self._publish(new_est)
-        if final and self._builder is not None:
-            self._builder.join()  # the last mesh waits for nothing else, and nothing outlives the session
-        new_surf = self._take_built()
+        if est_due and not self._estimator.busy and n != self._est_samples and len(self.contacts):
+            self._est_wall, self._est_samples = now, n
+            job = (self.contacts.points(), self.up, self.table_ws_cm)
+            if final:
+                new_est = self._keep_estimate(estimate(job[0], up=job[1], table_cm=job[2]))
+                self._est_cost_s = time.monotonic() - now
+            else:
+                self._estimator.start(_estimate, *job)
         if self.want_surface and n != self._surf_samples and len(self.contacts):
-            now = time.monotonic()
             wall_gap = self._surf_cost_s / SURFACE_MAX_LOAD
             due = t_s - self._surf_t >= self.surface_period_s - 1e-9 and now - self._surf_wall >= wall_gap
-            if final:
+            if final or (due and not self._builder.busy):
                 self._surf_t, self._surf_wall, self._surf_samples = t_s, now, n
                 points = self.live_surface_contacts()
-                self._surf_full = points.shape[0] == len(self.contacts)
-                new_surf = reconstruct(points, thinned=True, up=self.up)
-                self._surf_cost_s = time.monotonic() - now
-                self.surface = new_surf
-            elif due and self._builder is None:
-                self._surf_t, self._surf_wall, self._surf_samples = t_s, now, n
-                points = self.live_surface_contacts()
-                self._builder = threading.Thread(
-                    target=self._build,
-                    args=(points, points.shape[0] == len(self.contacts)),
-                    name="graspmap-surface",
-                    daemon=True,
-                )
-                self._builder.start()
+                full = points.shape[0] == len(self.contacts)
+                if final:
+                    new_surf = reconstruct(points, thinned=True, up=self.up)
+                    self._surf_full, self._surf_cost_s = full, time.monotonic() - now
+                    self.surface = new_surf
+                else:
+                    self._builder.start(_mesh, points, full, self.up)
         return CoverageUpdate(new_est, new_surf)
 
-    def _build(self, points: np.ndarray, full: bool) -> None:
-        """The builder thread: one mesh of `points` (M, 3), left for the next update."""
-        t0 = time.monotonic()
-        try:
-            result: tuple[SurfaceMesh, bool, float] | BaseException = (
-                reconstruct(points, thinned=True, up=self.up),
-                full,
-                time.monotonic() - t0,
-            )
-        except Exception as err:  # handed to the mapping loop, which raises it
-            result = err
-        with self._built_lock:
-            self._built = result
+    def _keep_estimate(self, est: CoverageEstimate) -> CoverageEstimate:
+        self.estimate = est
+        self._publish(est)
+        return est
 
-    def _take_built(self) -> SurfaceMesh | None:
-        """The mesh a finished background build left (None when none is ready); its error, raised."""
-        if self._builder is None or self._builder.is_alive():
+    def _take_estimate(self, *, wait: bool) -> CoverageEstimate | None:
+        """The estimate a finished background job left (None when none is ready), published."""
+        done = self._estimator.take(wait=wait)
+        if done is None:
             return None
-        self._builder.join()
-        self._builder = None
-        with self._built_lock:
-            result, self._built = self._built, None
-        if result is None:
+        est, self._est_cost_s = done
+        return self._keep_estimate(est)
+
+    def _take_surface(self, *, wait: bool) -> SurfaceMesh | None:
+        """The mesh a finished background build left (None when none is ready)."""
+        done = self._builder.take(wait=wait)
+        if done is None:
             return None
-        if isinstance(result, BaseException):
-            raise result
-        mesh, self._surf_full, self._surf_cost_s = result
+        (mesh, self._surf_full), self._surf_cost_s = done
         self.surface = mesh
         return mesh
 
@@ -243,9 +280,7 @@ class LiveCoverage:
     def final_surface(self) -> SurfaceMesh:
         """The surface of every contact (built now if the last update did not build it from all of
         them)."""
-        if self._builder is not None:
-            self._builder.join()
-            self._take_built()
+        self._take_surface(wait=True)
         if self.surface is None or self._surf_samples != self.contacts.samples or not self._surf_full:
             self.surface = reconstruct(self.contacts.points(), thinned=True, up=self.up)
             self._surf_samples = self.contacts.samples

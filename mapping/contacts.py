@@ -58,8 +58,8 @@ class ContactSet:
         self.samples += int(p.shape[0])
         keys = _keys(np.floor(p / self.voxel_cm).astype(np.int64))
         uk, inv = np.unique(keys, return_inverse=True)
-        s = np.zeros((uk.size, 3))
-        np.add.at(s, inv, p)
+        # per-axis weighted bincounts: the same in-order sums as np.add.at, many times faster
+        s = np.stack([np.bincount(inv, weights=p[:, a], minlength=uk.size) for a in range(3)], axis=1)
         c = np.bincount(inv, minlength=uk.size).astype(np.int64)
         pos = np.searchsorted(self._keys, uk)
         hit = pos < self._keys.size

@@ -209,3 +209,34 @@ def test_a_live_rebuild_runs_beside_the_mapping_loop_and_lands_at_a_later_update
 
     wait_for(next_update_has_a_mesh, timeout_s=10.0, what="the background mesh")
     assert landed[0] is live.surface and live.surface.triangles.shape[0] > 0
+
+
+def test_a_live_estimate_runs_beside_the_mapping_loop_and_the_final_one_counts_every_contact(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from app import coverage_view
+    from app.coverage_view import LiveCoverage, SharedSuggestion
+
+    guide = SharedSuggestion()
+    live = LiveCoverage(surface=False, guide=guide)
+    live.add(_ball(3000, np.random.default_rng(5)))
+    release = threading.Event()
+    seen: list[int] = []
+    real = coverage_view.estimate
+
+    def slow(points: np.ndarray, **kw: object) -> object:
+        seen.append(int(np.asarray(points).shape[0]))
+        if len(seen) == 1:
+            assert release.wait(10.0), "the test never released the estimate"
+        return real(points, **kw)
+
+    monkeypatch.setattr(coverage_view, "estimate", slow)
+    first = live.at_update(1.0)  # starts the estimate, does not wait for it
+    assert first.estimate is None and live.estimate is None and math.isnan(live.coverage)
+    live.add(_ball(3000, np.random.default_rng(6)) * 1.3)  # more contacts while it runs
+    release.set()
+    final = live.at_update(2.0, final=True)
+    # the final update took the background estimate, then made one of every contact
+    assert seen == [seen[0], len(live.contacts)] and seen[0] < len(live.contacts)
+    assert final.estimate is live.estimate and 0.0 <= live.coverage <= 1.0
+    assert (guide(2.0) is None) == (live.estimate.suggestion is None)  # the guide has the last one

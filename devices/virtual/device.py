@@ -531,31 +531,35 @@ class VirtualLiberty:
         scale = 1.0 if self.metric else 1.0 / CM_PER_INCH
         # everything numeric is computed per station for all cycles at once, then turned into
         # plain floats: the per-record loop only packs bytes
-        data: dict[int, tuple[list, list, list, list]] = {}
         noise = self._cycle_noise(serials)
-        for st in stations:
-            pos, rot = truth[st]
-            jitter = self.noise_cm * noise[:, st - 1, :3]
-            if self.table_tilt_deg != 0.0:
-                # drawn in the table frame (isotropic, so the same distribution): a tilted session
-                # is then exactly the level one turned, sample for sample
-                jitter = jitter @ self.table_rotation.T
-            pos = pos + jitter
-            if self.orientation_noise_deg > 0:
-                rot = _small_rotations(math.radians(self.orientation_noise_deg) * noise[:, st - 1, 3:]) @ rot
-            if self.tip_offsets_cm[st].any():
-                pos = pos + rot @ self.tip_offsets_cm[st]  # the unit reports the point at the offset
-            quat = matrix_to_quat_wxyz(rot)
-            if st in self._flips_quat:
-                # real units send q and -q alike: a gloved station's stream alternates, cycle by
-                # cycle (the serial number, not the frame: polling at 15 Hz only sees even frames)
-                quat = quat * np.where(np.asarray(serials) % 2 == 1, -1.0, 1.0)[:, None]
-            data[st] = (
-                (pos * scale).tolist(),
-                matrix_to_euler_deg(rot).tolist(),
-                quat.tolist(),
-                np.swapaxes(rot, -1, -2).reshape(f_n, 9).tolist(),
+        # all stations of all cycles at once (F, S, ...): numpy's cost is per call, not per element
+        col = np.array([st - 1 for st in stations])
+        pos = np.stack([truth[st][0] for st in stations], axis=1)
+        rot = np.stack([truth[st][1] for st in stations], axis=1)
+        jitter = self.noise_cm * noise[:, col, :3]
+        if self.table_tilt_deg != 0.0:
+            # drawn in the table frame (isotropic, so the same distribution): a tilted session
+            # is then exactly the level one turned, sample for sample
+            jitter = jitter @ self.table_rotation.T
+        pos = pos + jitter
+        if self.orientation_noise_deg > 0:
+            small = _small_rotations(
+                math.radians(self.orientation_noise_deg) * noise[:, col, 3:].reshape(-1, 3)
             )
+            rot = small.reshape(f_n, len(stations), 3, 3) @ rot
+        for i, st in enumerate(stations):
+            if self.tip_offsets_cm[st].any():
+                pos[:, i] += rot[:, i] @ self.tip_offsets_cm[st]  # the unit reports the point at the offset
+        quat = matrix_to_quat_wxyz(rot)
+        flips = [i for i, st in enumerate(stations) if st in self._flips_quat]
+        if flips:
+            # real units send q and -q alike: a gloved station's stream alternates, cycle by
+            # cycle (the serial number, not the frame: polling at 15 Hz only sees even frames)
+            quat[:, flips] *= np.where(np.asarray(serials) % 2 == 1, -1.0, 1.0)[:, None, None]
+        pos_l = (pos * scale).tolist()
+        eul_l = matrix_to_euler_deg(rot).tolist()
+        quat_l = quat.tolist()
+        dircos_l = np.swapaxes(rot, -1, -2).reshape(f_n, len(stations), 9).tolist()
         ts_all = (np.floor(t_sess * 1000.0 + 1e-6).astype(np.int64) & 0xFFFFFFFF).tolist()
         frames_all = (frames.astype(np.int64) & 0xFFFFFFFF).tolist()
         contact_all = contact.tolist()
@@ -565,13 +569,12 @@ class VirtualLiberty:
             touching = bool(contact_all[i])
             # the line faults of a cycle come from its own stream too (only built when needed)
             rng = np.random.default_rng([self.seed, 12, int(serials[i])]) if faulty else None
-            for st in stations:
-                pos, eul, quat, dircos = data[st]
+            for j, st in enumerate(stations):
                 values = _ItemValues(
-                    position=pos[i],
-                    euler=eul[i],
-                    quat=quat[i],
-                    dircos=dircos[i],
+                    position=pos_l[i][j],
+                    euler=eul_l[i][j],
+                    quat=quat_l[i][j],
+                    dircos=dircos_l[i][j],
                     timestamp_ms=ts_all[i],
                     frame=frames_all[i],
                     stylus=int(touching and st in fingers),
