@@ -12,15 +12,16 @@ uses the tracker frame); `up` is the direction away from the table in that frame
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.sparse import coo_matrix
+from scipy.sparse import coo_matrix, csr_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from mapping.contacts import kept_mask, thin
+from mapping.contacts import ContactSet, kept_mask, thin
 from mapping.errors import MappingError
 
 if TYPE_CHECKING:
@@ -36,6 +37,8 @@ SUPPORT_CM = 0.6
 #: Neighbourhood (cm) of the normal estimate and (cm) of the Gaussian that blends tangent planes.
 NORMAL_RADIUS_CM = 1.0
 BLEND_SIGMA_CM = 0.25
+#: Voxel (cm) of the contacts whose mean, within three normal radii, says which side is out.
+WIDE_VOXEL_CM = 0.5
 #: Neighbourhood (cm) over which a tangent plane's offset is averaged.
 PLANE_RADIUS_CM = 0.6
 #: Contacts blended per grid point.
@@ -109,6 +112,23 @@ def _empty(contacts: int = 0) -> SurfaceMesh:
     return SurfaceMesh(np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64), contacts)
 
 
+def _ball_matrix(tree: cKDTree, x: np.ndarray, radius_cm: float, chunk: int = 8192) -> csr_matrix:
+    """(M, N) sparse 0/1 matrix: row i marks the tree's N points within `radius_cm` of x[i] (x itself,
+    when it is one of them). Sums over each ball are then one sparse product, with no per-point
+    Python work."""
+    counts: list[np.ndarray] = []
+    indices: list[np.ndarray] = []
+    for lo in range(0, x.shape[0], chunk):
+        lists = tree.query_ball_point(x[lo : lo + chunk], radius_cm, return_sorted=False)
+        n = np.fromiter(map(len, lists), dtype=np.int64, count=len(lists))
+        counts.append(n)
+        indices.append(np.fromiter(itertools.chain.from_iterable(lists), dtype=np.int64, count=int(n.sum())))
+    n_all = np.concatenate(counts) if counts else np.zeros(0, dtype=np.int64)
+    indptr = np.concatenate([[0], np.cumsum(n_all)])
+    idx = np.concatenate(indices) if indices else np.zeros(0, dtype=np.int64)
+    return csr_matrix((np.ones(idx.size), idx, indptr), shape=(x.shape[0], tree.n))
+
+
 def contact_normals(points: np.ndarray, radius_cm: float = NORMAL_RADIUS_CM) -> np.ndarray:
     """(N, 3) unit normals of (N, 3) contacts: the least principal axis of the neighbours within
     `radius_cm`, turned away from the object.
@@ -119,27 +139,38 @@ def contact_normals(points: np.ndarray, radius_cm: float = NORMAL_RADIUS_CM) -> 
     most of its neighbours agree on.
     """
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    n_pts = p.shape[0]
-    tree = cKDTree(p)
-    near = tree.query_ball_point(p, radius_cm)
-    wide = tree.query_ball_point(p, 3.0 * radius_cm)
-    normals = np.zeros((n_pts, 3))
-    local_mean = np.zeros((n_pts, 3))
-    for i in range(n_pts):  # a few thousand contacts: the eigen-solves dominate, not the loop
-        q = p[near[i]]
-        if q.shape[0] >= 3:
-            _, vecs = np.linalg.eigh(np.cov(q.T))
-            normals[i] = vecs[:, 0]
-        else:
-            normals[i] = p[i] - p.mean(axis=0)
-        local_mean[i] = p[wide[i]].mean(axis=0)
     centre = p.mean(axis=0)
-    away = p - centre
-    away /= np.maximum(np.linalg.norm(away, axis=1, keepdims=True), 1e-9)
-    score = np.einsum("ij,ij->i", normals, p - local_mean) + 0.5 * np.einsum("ij,ij->i", normals, away)
+    c = p - centre  # centred: the one-pass covariance below loses nothing to the offset
+    tree = cKDTree(p)
+    ball = _ball_matrix(tree, p, radius_cm)
+    n = np.asarray(ball.sum(axis=1)).ravel()
+    iu = np.triu_indices(3)
+    outer = c[:, iu[0]] * c[:, iu[1]]  # (N, 6) the upper triangle of c c^T
+    sums = ball @ np.hstack([c, outer])
+    mean = sums[:, :3] / n[:, None]
+    second = np.zeros((p.shape[0], 3, 3))
+    second[:, iu[0], iu[1]] = sums[:, 3:] / n[:, None]
+    second[:, iu[1], iu[0]] = second[:, iu[0], iu[1]]
+    cov = second - mean[:, :, None] * mean[:, None, :]
+    few = n < 3
+    cov[few] = np.eye(3)  # replaced below
+    _, vecs = np.linalg.eigh(cov)
+    normals = vecs[:, :, 0]
+    normals[few] = c[few]
+    # the wide mean from voxel means weighted by their counts: thousands of contacts lie within
+    # three radii of each other on a long session's surface, a few hundred voxels do
+    coarse = ContactSet(WIDE_VOXEL_CM)
+    coarse.add(c)
+    weight = coarse.counts().astype(np.float64)[:, None]
+    wide = _ball_matrix(cKDTree(coarse.points()), c, 3.0 * radius_cm) @ np.hstack(
+        [coarse.points() * weight, weight]
+    )
+    local_mean = wide[:, :3] / np.maximum(wide[:, 3:], 1.0)
+    away = c / np.maximum(np.linalg.norm(c, axis=1, keepdims=True), 1e-9)
+    score = np.einsum("ij,ij->i", normals, c - local_mean) + 0.5 * np.einsum("ij,ij->i", normals, away)
     normals *= np.where(score < 0, -1.0, 1.0)[:, None]
     for _ in range(2):  # neighbours vote on the side
-        vote = np.array([float(np.sum(normals[nb] @ normals[i])) for i, nb in enumerate(near)])
+        vote = np.einsum("ij,ij->i", ball @ normals, normals)
         normals *= np.where(vote < 0, -1.0, 1.0)[:, None]
     norm = np.linalg.norm(normals, axis=1, keepdims=True)
     return normals / np.maximum(norm, 1e-12)
@@ -211,11 +242,11 @@ def reconstruct(
 def _plane_origins(p: np.ndarray, normals: np.ndarray, radius_cm: float = PLANE_RADIUS_CM) -> np.ndarray:
     """(N, 3) each contact moved along its normal to the mean offset of its neighbours' within
     `radius_cm` (the plane's point, denoised across the surface only)."""
-    tree = cKDTree(p)
-    out = p.copy()
-    for i, nb in enumerate(tree.query_ball_point(p, radius_cm)):
-        out[i] = p[i] + float(np.mean((p[nb] - p[i]) @ normals[i])) * normals[i]
-    return out
+    ball = _ball_matrix(cKDTree(p), p, radius_cm)
+    c = p - p[0]
+    mean = (ball @ c) / np.asarray(ball.sum(axis=1))
+    offset = np.einsum("ij,ij->i", mean - c, normals)
+    return p + offset[:, None] * normals
 
 
 def _plane_field(
