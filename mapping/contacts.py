@@ -30,6 +30,10 @@ def _keys(ijk: np.ndarray) -> np.ndarray:
     return (v[:, 0] << (2 * _BITS)) | (v[:, 1] << _BITS) | v[:, 2]
 
 
+#: Points a `ContactSet` holds back before it folds them into its voxels (about 1.5 MB).
+FOLD_POINTS = 65536
+
+
 class ContactSet:
     """Contact points thinned to voxels of `voxel_cm`: per voxel the sum and count of its points.
 
@@ -45,8 +49,13 @@ class ContactSet:
         self._sum = np.zeros((0, 3))
         self._count = np.zeros(0, dtype=np.int64)
         self.samples = 0  # points added (finite)
+        # points not yet folded into the voxels: a live session adds a few at a time, many times a
+        # second, and each fold re-sorts every voxel, so they wait until they are asked for
+        self._pending: list[np.ndarray] = []
+        self._n_pending = 0
 
     def __len__(self) -> int:
+        self._fold()
         return int(self._keys.size)
 
     def add(self, points_cm: np.ndarray) -> None:
@@ -56,6 +65,17 @@ class ContactSet:
         if p.shape[0] == 0:
             return
         self.samples += int(p.shape[0])
+        self._pending.append(p)
+        self._n_pending += int(p.shape[0])
+        if self._n_pending >= FOLD_POINTS:
+            self._fold()
+
+    def _fold(self) -> None:
+        """Sum the pending points into their voxels."""
+        if not self._pending:
+            return
+        p = np.concatenate(self._pending) if len(self._pending) > 1 else self._pending[0]
+        self._pending, self._n_pending = [], 0
         keys = _keys(np.floor(p / self.voxel_cm).astype(np.int64))
         uk, inv = np.unique(keys, return_inverse=True)
         # per-axis weighted bincounts: the same in-order sums as np.add.at, many times faster
@@ -76,10 +96,12 @@ class ContactSet:
 
     def points(self) -> np.ndarray:
         """(M, 3) mean point of each voxel, cm."""
+        self._fold()
         return self._sum / np.maximum(self._count, 1)[:, None]
 
     def counts(self) -> np.ndarray:
         """(M,) points per voxel."""
+        self._fold()
         return self._count.copy()
 
     def kept(

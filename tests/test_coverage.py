@@ -39,8 +39,10 @@ def test_contact_set_thins_to_voxel_means_whatever_the_split() -> None:
     one = ContactSet(0.25)
     one.add(p)
     parts = ContactSet(0.25)
-    for chunk in np.array_split(p, 7):
+    for i, chunk in enumerate(np.array_split(p, 7)):
         parts.add(chunk)
+        if i in (2, 4):  # asked for in between: what is held back is folded in first
+            assert parts.counts().sum() == parts.samples
     parts.add(np.full((3, 3), np.nan))  # ignored
     assert len(one) == len(parts) <= 12**3
     assert one.samples == parts.samples == 5000
