@@ -103,7 +103,7 @@ def record_live(
     url: str, station: int, seconds: float, cfg: ExperimentConfig, show: RangeDisplay
 ) -> tuple[np.ndarray, np.ndarray]:
     """Coil positions (N, 3) cm and quaternions (N, 4) of `station` for `seconds` of device time."""
-    from devices.driver import LibertyDriver
+    from app.drivers import config_driver
     from devices.errors import DeviceError
     from mapping.pivot import rotation_range_deg
     from mapping.transforms import rotation_from_quat_wxyz
@@ -111,14 +111,7 @@ def record_live(
     xyz: list[np.ndarray] = []
     quat: list[np.ndarray] = []
     t_dev = 0.0
-    driver = LibertyDriver(
-        url,
-        stations=(station,),
-        baud=cfg.baud,
-        continuous_hz=PIVOT_HZ,
-        orientation=True,
-        hemisphere=cfg.hemisphere,
-    )
+    driver = config_driver(url, cfg, stations=(station,), continuous_hz=PIVOT_HZ, orientation=True)
     deadline = time.monotonic() + seconds + WALL_MARGIN_S
     with driver:
         while t_dev < seconds:

@@ -122,22 +122,18 @@ def acquire(
     A link that drops keeps what arrived before (a warning says so). With `record`, the samples also
     go to a session directory there (samples.csv, raw.bin, session.toml), to calibrate again offline.
     """
-    from devices.driver import LibertyDriver
+    from app.drivers import config_driver
     from devices.io.recorder import SessionRecorder
 
     recorder = None
     if record is not None:
         recorder = SessionRecorder(record, config_toml=config_to_toml(cfg), identity=f"Liberty at {url}")
     parts: list[SampleBatch] = []
-    driver = LibertyDriver(
+    driver = config_driver(
         url,
+        cfg,
         stations=(int(station),),
-        baud=cfg.baud,
-        rate_hz=cfg.rate_hz,
-        continuous_hz=cfg.continuous_hz,
         orientation=cfg.orientation or cfg.tip_offset(station) is not None,  # R for p + R @ offset
-        contact=cfg.contact,
-        hemisphere=cfg.hemisphere,
         raw_sink=None if recorder is None else recorder.on_raw,
     )
     next_report = PROGRESS_S

@@ -135,3 +135,28 @@ def test_live_pivot_against_simulate_over_tcp(tmp_path: Path, capsys: pytest.Cap
             if proc.poll() is None:
                 proc.kill()
                 proc.wait()
+
+
+def test_both_calibrations_set_their_driver_up_from_the_config_with_its_stall_limits(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import dataclasses
+    import io
+
+    from app import calibrate_pivot, calibrate_workspace, drivers
+    from app.config import ExperimentConfig
+
+    made: list[object] = []
+    real = drivers.config_driver
+
+    def keep(*args: object, **kw: object) -> object:
+        made.append(real(*args, **kw))  # type: ignore[arg-type]
+        return made[-1]
+
+    monkeypatch.setattr(drivers, "config_driver", keep)
+    cfg = dataclasses.replace(ExperimentConfig(), stall_s=1.5, give_up_s=9.0)
+    show = calibrate_pivot.RangeDisplay(io.StringIO(), 2, enabled=False)
+    calibrate_pivot.record_live("virtual://bottle?glove=1.0&pivot=2&speed=10&seed=3", 2, 1.0, cfg, show)
+    calibrate_workspace.acquire("virtual://bottle?touch=1&speed=10", 2, cfg, 1.0, progress=False)
+    assert [(d.stall_s, d.give_up_s) for d in made] == [(1.5, 9.0), (1.5, 9.0)]  # type: ignore[attr-defined]
+    assert [d.stations for d in made] == [(2,), (2,)]  # type: ignore[attr-defined]

@@ -1,0 +1,43 @@
+"""The Liberty driver as the config sets it up: one place for every command that talks to a unit
+(sessions, calibrations), so none of them forgets a setting (stations, output, hemisphere, stall
+limits)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, Any
+
+from app.config import ExperimentConfig
+
+if TYPE_CHECKING:
+    from devices.driver import LibertyDriver
+
+
+def config_driver(
+    url: str,
+    cfg: ExperimentConfig,
+    *,
+    stations: Sequence[int] | None = None,
+    rate_hz: float | None = None,
+    continuous_hz: float | None = None,
+    orientation: bool | None = None,
+    raw_sink: Callable[[bytes], Any] | None = None,
+) -> LibertyDriver:
+    """A driver on `url` with every setting from `cfg`; the keyword arguments override the config's
+    stations, polling rate (Hz), continuous rate (Hz; given, it streams whatever the config says)
+    and orientation (quaternions)."""
+    from devices.driver import LibertyDriver
+
+    return LibertyDriver(
+        url,
+        stations=cfg.stations if stations is None else tuple(int(s) for s in stations),
+        baud=cfg.baud,
+        rate_hz=cfg.rate_hz if rate_hz is None else rate_hz,
+        continuous_hz=cfg.continuous_hz if continuous_hz is None else continuous_hz,
+        orientation=cfg.needs_orientation if orientation is None else orientation,
+        contact=cfg.contact,
+        hemisphere=cfg.hemisphere,
+        raw_sink=raw_sink,
+        stall_s=cfg.stall_s,
+        give_up_s=cfg.give_up_s,
+    )
