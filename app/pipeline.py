@@ -80,6 +80,7 @@ class SessionResult:
     coverage: float = math.nan  # estimated share of the surface explored at the end
     hint: str = ""  # the last suggestion, in words
     surface_path: Path | None = None
+    warnings: list[str] = field(default_factory=list)  # what the session itself found wrong
 
 
 @dataclass(frozen=True)
@@ -163,6 +164,7 @@ class Session:
         self.stop_event = ending.stop_event or threading.Event()
         self.surface_path = None if outputs.surface is None else Path(outputs.surface)
         self.coverage = coverage or LiveCoverage()
+        self._tip_warned: set[int] = set()  # stations whose offset is applied twice, said once
         self.coverage.want_surface = streamer.enabled or outputs.surface is not None
         self.coverage.place(mapper.workspace)
         self.queue = SampleQueue(QUEUE_MAX_SAMPLES)
@@ -313,6 +315,8 @@ class Session:
         res.events[event.kind] = res.events.get(event.kind, 0) + 1
         if event.kind == "identity":
             res.identity = event.message
+        elif event.kind == "tip_offsets":
+            self._check_tip_offsets(event)
         # the progress line says at once what is wrong, until samples flow again
         if event.kind == "stalled":
             self._note = f"STALLED: {event.message}"
@@ -321,6 +325,27 @@ class Session:
         elif event.kind in ("recovered", "reconnected"):
             self._note = ""
         self.streamer.log_event(event, self.mapper.t_last)
+
+    def _check_tip_offsets(self, event: DeviceEvent) -> None:
+        """A stylus already reports its tip (its factory offset, section 7): a configured offset for
+        the same station would move the contact point a second time. Said once per station, on the
+        progress line and in the summary; the samples are mapped as configured."""
+        cfg = self.mapper.preprocessor.cfg
+        stylus = {int(st) for st in event.data.get("stylus_stations", [])}
+        for st, unit in zip(event.data.get("stations", []), event.data.get("offsets_cm", []), strict=False):
+            mine = cfg.tip_offset(int(st))
+            if mine is None or int(st) not in cfg.fingers or int(st) not in stylus or st in self._tip_warned:
+                continue
+            self._tip_warned.add(int(st))
+            msg = (
+                f"station {st}: the unit already reports its tip (factory offset "
+                f"({', '.join(f'{float(v):.3f}' for v in unit)}) cm, a stylus) and the config adds "
+                f"tip_offset_cm ({', '.join(f'{float(v):.3f}' for v in mine)}): the contact point is "
+                "offset twice; zero one of them (the unit's with the N command, or the config's)"
+            )
+            log.warning("%s", msg)
+            self.result.warnings.append(msg)
+            self._note = f"TIP OFFSET TWICE on station {st}"
 
     def _report_progress(self, *, final: bool) -> None:
         if self.progress is None:

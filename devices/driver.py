@@ -653,6 +653,7 @@ class LibertyDriver:
                 level=logging.INFO,
                 stations=sorted(self.tip_offsets),
                 offsets_cm=[list(self.tip_offsets[st]) for st in sorted(self.tip_offsets)],
+                stylus_stations=[st for st, v in listed if max(abs(c) for c in v) > TIP_OFFSET_ZERO_CM],
             )
 
     def _activate_stations(self) -> None:

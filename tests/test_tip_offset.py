@@ -225,3 +225,16 @@ def test_replay_uses_the_recorded_offsets_unless_told_otherwise(gloved_session: 
     assert main([*base, "--tip-offset", "2:0,0,0", "--export", str(told)]) == 0
     with np.load(mapped) as a, np.load(told) as c:
         assert not np.array_equal(a["occupied_ijk"], c["occupied_ijk"])  # station 2 maps its coil now
+
+
+def test_a_stylus_with_a_configured_offset_too_is_said_on_the_summary(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    base = ["live", "--port", "virtual://bottle?stylus=2&speed=10", "--seconds", "2", "--headless"]
+    assert main([*base, "--record", str(tmp_path / "plain"), "--no-progress"]) == 0
+    assert "WARNING" not in capsys.readouterr().out
+    twice = [*base, "--tip-offset", "2:0,0,-1", "--tip-offset", "1:0,0,-1", "--record", str(tmp_path / "t")]
+    assert main([*twice, "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    [line] = [ln for ln in out.splitlines() if "WARNING" in ln]  # station 2 only: 1 is a plain sensor
+    assert "station 2" in line and "offset twice" in line and "(0.000, 0.000, -1.000)" in line

@@ -204,6 +204,7 @@ def format_summary(
         lines.append(f"  device: {res.identity}")
     if res.events:
         lines.append("  events: " + ", ".join(f"{k} {v}" for k, v in sorted(res.events.items())))
+    lines += [f"  WARNING: {w}" for w in res.warnings]
     if session_dir is not None:
         lines.append(f"  session directory: {session_dir}")
         if recorded_rows is not None and recorded_rows != counts.received:
