@@ -61,7 +61,10 @@ class ContactSet:
     def add(self, points_cm: np.ndarray) -> None:
         """Add (N, 3) points (cm); non-finite rows are ignored."""
         p = np.asarray(points_cm, dtype=np.float64).reshape(-1, 3)
-        p = p[np.all(np.isfinite(p), axis=1)]
+        if not np.isfinite(p).all():  # one cheap pass first; the per-row mask only when needed
+            p = p[np.all(np.isfinite(p), axis=1)]
+        elif self._pending or p.shape[0] < FOLD_POINTS:
+            p = p.copy()  # held back: the caller may reuse its array (a large batch folds at once)
         if p.shape[0] == 0:
             return
         self.samples += int(p.shape[0])
@@ -88,11 +91,11 @@ class ContactSet:
         self._count[pos[hit]] += c[hit]
         new = ~hit
         if new.any():
-            keys_all = np.concatenate([self._keys, uk[new]])
-            order = np.argsort(keys_all, kind="stable")
-            self._keys = keys_all[order]
-            self._sum = np.concatenate([self._sum, s[new]])[order]
-            self._count = np.concatenate([self._count, c[new]])[order]
+            # the new keys go in before their insertion points: the keys stay sorted, no re-sort
+            at = pos[new]
+            self._keys = np.insert(self._keys, at, uk[new])
+            self._sum = np.insert(self._sum, at, s[new], axis=0)
+            self._count = np.insert(self._count, at, c[new])
 
     def points(self) -> np.ndarray:
         """(M, 3) mean point of each voxel, cm."""
@@ -112,14 +115,34 @@ class ContactSet:
 
 
 def kept_mask(
-    points_cm: np.ndarray, min_neighbours: int = STRAY_MIN_NEIGHBOURS, radius_cm: float = STRAY_RADIUS_CM
+    points_cm: np.ndarray,
+    min_neighbours: int = STRAY_MIN_NEIGHBOURS,
+    radius_cm: float = STRAY_RADIUS_CM,
+    *,
+    tree: cKDTree | None = None,
 ) -> np.ndarray:
-    """(N,) bool: points with at least `min_neighbours` others within `radius_cm` (the stray filter)."""
+    """(N,) bool: points with at least `min_neighbours` others within `radius_cm` (the stray filter).
+    tree: a `cKDTree` of exactly these points, when the caller has one."""
     p = np.asarray(points_cm, dtype=np.float64).reshape(-1, 3)
-    if p.shape[0] == 0:
+    n = p.shape[0]
+    if n == 0:
         return np.zeros(0, dtype=bool)
-    n = cKDTree(p).query_ball_point(p, radius_cm, return_length=True)
-    return np.asarray(n, dtype=np.int64) - 1 >= min_neighbours
+    if min_neighbours <= 0:
+        return np.ones(n, dtype=bool)
+    tree = cKDTree(p) if tree is None else tree
+    # a point has `min_neighbours` others within the radius when its (min_neighbours + 1)-th nearest
+    # point (itself first) is within it: a few nearest instead of every neighbour counted
+    k = int(min_neighbours) + 1
+    tol = 1e-9 * radius_cm
+    d, _ = tree.query(p, k=k, distance_upper_bound=radius_cm + tol)
+    kth = np.asarray(d, dtype=np.float64).reshape(n, -1)[:, -1]
+    keep = kth <= radius_cm
+    # a k-th distance on the radius up to rounding: counted as the ball query counts (<= radius)
+    edge = np.flatnonzero(np.abs(kth - radius_cm) <= tol)
+    if edge.size:
+        count = tree.query_ball_point(p[edge], radius_cm, return_length=True)
+        keep[edge] = np.asarray(count, dtype=np.int64) - 1 >= min_neighbours
+    return keep
 
 
 def thin(points_cm: np.ndarray, voxel_cm: float = CONTACT_VOXEL_CM) -> np.ndarray:

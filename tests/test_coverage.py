@@ -53,6 +53,40 @@ def test_contact_set_thins_to_voxel_means_whatever_the_split() -> None:
     assert len(np.unique(ijk, axis=0)) == len(one)
 
 
+def test_contact_set_holds_the_mean_and_count_of_each_voxel() -> None:
+    rng = np.random.default_rng(5)
+    p = rng.uniform(-2.0, 2.0, size=(3000, 3))
+    cs = ContactSet(0.5)
+    for chunk in np.array_split(p, 5):
+        cs.add(chunk)
+    # the reference: one running sum per voxel, point by point
+    ref: dict[tuple[int, ...], tuple[np.ndarray, int]] = {}
+    for q in p:
+        key = tuple(np.floor(q / 0.5).astype(int).tolist())
+        total, count = ref.get(key, (np.zeros(3), 0))
+        ref[key] = (total + q, count + 1)
+    assert len(cs) == len(ref)
+    for mean, count in zip(cs.points(), cs.counts(), strict=True):
+        total, ref_count = ref[tuple(np.floor(mean / 0.5).astype(int).tolist())]
+        assert count == ref_count
+        np.testing.assert_allclose(mean, total / ref_count, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("radius", [0.25, 0.5, 0.75, 1.0, 0.25 * math.sqrt(2.0)])
+@pytest.mark.parametrize("min_neighbours", [0, 1, 3, 6, 10])
+def test_the_stray_filter_counts_neighbours_on_the_radius_as_within(
+    radius: float, min_neighbours: int
+) -> None:
+    rng = np.random.default_rng(int(100 * radius) + min_neighbours)
+    # points on a 0.25 cm lattice: many neighbours lie exactly on the radius
+    lattice = np.unique(rng.integers(0, 10, size=(250, 3)) * 0.25, axis=0)
+    scattered = rng.uniform(0.0, 2.5, size=(150, 3))
+    for p in (lattice, scattered, np.vstack([lattice, lattice[:20]])):  # duplicates count as neighbours
+        d2 = ((p[:, None, :] - p[None, :, :]) ** 2).sum(axis=-1)
+        brute = (d2 <= radius * radius).sum(axis=1) - 1 >= min_neighbours
+        np.testing.assert_array_equal(kept_mask(p, min_neighbours, radius), brute)
+
+
 def test_the_stray_filter_drops_a_sparse_trail_and_keeps_a_touched_surface() -> None:
     rng = np.random.default_rng(1)
     surface = thin(_ball(4000, rng))
