@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -9,6 +13,7 @@ import pytest
 from conftest import ROOT, run_graspmap, write_samples_csv
 
 from app.cli import main
+from app.commands.map import importing
 from app.export import probability_grid
 from mapping.grid import GridSpec, ProbabilisticMap
 from mapping.pointcloud import read_cloud
@@ -295,3 +300,24 @@ def test_no_shape_skips_the_fit(tmp_path: Path, capsys: pytest.CaptureFixture[st
     assert "shape:" not in capsys.readouterr().out
     with np.load(out) as z:
         assert "evidence_probability" in z.files and "extent_cm" not in z.files
+
+
+def test_the_summary_modules_import_beside_the_load_and_the_thread_is_joined() -> None:
+    assert "tabnanny" not in sys.modules
+    with importing(("graspmap_no_such_module", "tabnanny")):  # a failed import does not stop the rest
+        pass
+    assert "tabnanny" in sys.modules
+    assert not [t for t in threading.enumerate() if t.name == "graspmap-map-imports"]
+    with pytest.raises(ZeroDivisionError), importing(("graspmap_no_such_module",)):
+        1 / 0  # noqa: B018 - an error in the body comes through, the thread joined first
+    assert not [t for t in threading.enumerate() if t.name == "graspmap-map-imports"]
+
+
+@pytest.mark.parametrize(("preset", "expected"), [(None, "1"), ("2", "2")])
+def test_openblas_runs_on_one_thread_unless_told_otherwise(preset: str | None, expected: str) -> None:
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    if preset is not None:
+        env["OPENBLAS_NUM_THREADS"] = preset
+    code = "import app, os; print(os.environ['OPENBLAS_NUM_THREADS'])"
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True)
+    assert out.stdout.strip() == expected, out.stderr
