@@ -47,6 +47,8 @@ FILL_ITERATIONS = 400
 HULL_FROM_CM = 1.5
 HULL_BLEND_CM = 2.0
 HULL_MARGIN_CM = 1.0
+#: Directions x hull faces handled at once by `hull_radius` (1.6 MB of float64 per temporary).
+HULL_CHUNK_ELEMENTS = 1 << 18
 #: The suggestion aims at the direction with the most unexplored area within this angle.
 AIM_CAP_DEG = 25.0
 #: Fewest contacts (after the stray filter) for an estimate.
@@ -150,11 +152,16 @@ def hull_radius(points: np.ndarray, centre: np.ndarray, dirs: np.ndarray) -> np.
         return np.full(dirs.shape[:-1], np.nan)
     n, b = hull.equations[:, :3], hull.equations[:, 3]  # n . x + b <= 0 inside
     d = dirs.reshape(-1, 3)
-    rate = d @ n.T  # (B, F)
     gap = -(n @ centre + b)  # (F,) >= 0 for a centre inside
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.where(rate > 1e-12, gap[None, :] / rate, np.inf)
-    out = t.min(axis=1)
+    out = np.empty(d.shape[0])
+    # a few hundred directions at a time: each (rows, F) temporary stays small (a whole grid's
+    # would be tens of MB, fresh pages for every call)
+    step = max(1, HULL_CHUNK_ELEMENTS // max(1, n.shape[0]))
+    for lo in range(0, d.shape[0], step):
+        rate = d[lo : lo + step] @ n.T  # (rows, F)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.where(rate > 1e-12, gap[None, :] / rate, np.inf)
+        out[lo : lo + step] = t.min(axis=1)
     out[~np.isfinite(out)] = np.nan
     return out.reshape(dirs.shape[:-1])
 
@@ -312,8 +319,10 @@ def estimate(
         raise MappingError(f"touch distance is {touch_cm} cm, expected > 0")
     p = np.asarray(contacts_cm, dtype=np.float64).reshape(-1, 3)
     p_all = p[np.all(np.isfinite(p), axis=1)]
+    # one tree of all contacts: the stray filter's and the touch test's
+    tree = cKDTree(p_all) if p_all.shape[0] else None
     # the shape comes from the contacts that form surfaces; any contact counts as a touch
-    p = p_all[kept_mask(p_all)] if not filtered and p_all.shape[0] else p_all
+    p = p_all[kept_mask(p_all, tree=tree)] if not filtered and tree is not None else p_all
     if p.shape[0] < MIN_CONTACTS:
         return None
     u = _unit(up)
@@ -348,7 +357,8 @@ def estimate(
     height = pts @ u - floor
     # a fingertip ball touching here from outside must stay above the table
     reachable = height + FINGER_RADIUS_CM * (_normals(pts) @ u) >= 0.0
-    dist, _ = cKDTree(p_all).query(pts.reshape(-1, 3), k=1, distance_upper_bound=touch_cm * 1.001)
+    assert tree is not None  # at least MIN_CONTACTS contacts
+    dist, _ = tree.query(pts.reshape(-1, 3), k=1, distance_upper_bound=touch_cm * 1.001)
     explored = (np.asarray(dist) <= touch_cm).reshape(n_theta, n_phi)
     total = float(area[reachable].sum())
     coverage = float(area[reachable & explored].sum() / total) if total > 0 else 0.0
