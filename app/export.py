@@ -85,7 +85,7 @@ def export_arrays(
     `workspace_placed_by` ("origin" or "table") and, on a table, `table_normal` / `table_point_cm`.
     `workspace` None: the grid's own origin is the tracker position of its minimum corner.
     """
-    from mapping import spherical  # scipy.ndimage: imported only when exporting
+    from mapping import spherical  # imported only when exporting
     from mapping.shape import measure
     from mapping.workspace import Workspace
 

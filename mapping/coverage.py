@@ -17,7 +17,6 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy.ndimage import distance_transform_edt, label
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from mapping.contacts import kept_mask
@@ -124,23 +123,22 @@ def _unit(v: np.ndarray | tuple[float, float, float]) -> np.ndarray:
     return u / n
 
 
-def _neighbour_mean(r: np.ndarray) -> np.ndarray:
-    """Mean of the four neighbours on the (theta, phi) grid: phi wraps, a pole row sees its own row
-    half a turn round (the bin across the pole)."""
-    n_phi = r.shape[1]
-    half = np.roll(np.arange(n_phi), n_phi // 2)
-    up_row = np.vstack([r[:1, half], r[:-1]])
-    down_row = np.vstack([r[1:], r[-1:, half]])
-    return 0.25 * (up_row + down_row + np.roll(r, 1, axis=1) + np.roll(r, -1, axis=1))
-
-
 def _fill(r: np.ndarray, known: np.ndarray, iterations: int = FILL_ITERATIONS) -> np.ndarray:
-    """r with the unknown bins filled by a smooth (harmonic) interpolation of the known ones."""
-    out = np.where(known, r, np.mean(r[known]))
-    # coarse start: a few passes of a wide blur bring distant values in before the local relaxation
-    for _ in range(iterations):
-        out = np.where(known, r, _neighbour_mean(out))
-    return out
+    """r with the unknown bins filled by a smooth (harmonic) interpolation of the known ones: each
+    step sets every unknown bin to the mean of its four neighbours in the previous step (phi wraps,
+    a pole row sees its own row half a turn round: the bin across the pole)."""
+    n_theta, n_phi = r.shape
+    idx = np.arange(n_theta * n_phi).reshape(n_theta, n_phi)
+    half = np.roll(np.arange(n_phi), n_phi // 2)
+    # the four neighbours of every unknown bin (flat indices), summed in this order below
+    above = np.vstack([idx[:1, half], idx[:-1]])
+    below = np.vstack([idx[1:], idx[-1:, half]])
+    unknown = np.flatnonzero(~known.ravel())
+    nb = [m.ravel()[unknown] for m in (above, below, np.roll(idx, 1, axis=1), np.roll(idx, -1, axis=1))]
+    out = np.where(known, r, np.mean(r[known])).ravel()
+    for _ in range(iterations):  # every mean from the previous step's values (gathered first)
+        out[unknown] = 0.25 * (out[nb[0]] + out[nb[1]] + out[nb[2]] + out[nb[3]])
+    return out.reshape(n_theta, n_phi)
 
 
 def hull_radius(points: np.ndarray, centre: np.ndarray, dirs: np.ndarray) -> np.ndarray:
@@ -167,11 +165,17 @@ def hull_radius(points: np.ndarray, centre: np.ndarray, dirs: np.ndarray) -> np.
 
 
 def _bins_from_measured(measured: np.ndarray) -> np.ndarray:
-    """(T, P) distance in bins from each bin to the nearest measured bin (phi wraps)."""
-    n_phi = measured.shape[1]
-    tiled = np.concatenate([measured, measured, measured], axis=1)
-    dist = distance_transform_edt(~tiled)
-    return dist[:, n_phi : 2 * n_phi]
+    """(T, P) Euclidean distance in bins from each bin to the nearest measured bin (phi wraps; inf
+    with none measured). Exact: the nearest measured row in each column, then across the columns."""
+    n_theta, n_phi = measured.shape
+    rows = np.arange(n_theta, dtype=np.float64)
+    along = np.abs(rows[:, None] - rows[None, :])  # (T, T) rows apart
+    # (P, T, T) -> (T, P): rows to the nearest measured bin of the same column
+    g = np.where(measured.T[:, None, :], along[None], np.inf).min(axis=2).T
+    cols = np.arange(n_phi)
+    apart = np.abs(cols[:, None] - cols[None, :])
+    apart = np.minimum(apart, n_phi - apart).astype(np.float64)  # (P, P) columns apart, wrapping
+    return np.sqrt((g[:, None, :] ** 2 + apart[None] ** 2).min(axis=2))
 
 
 def _radius(
@@ -223,32 +227,32 @@ def _normals(points: np.ndarray) -> np.ndarray:
 
 
 def _regions(mask: np.ndarray) -> np.ndarray:
-    """Labels (T, P) of the connected regions of `mask` on the sphere (phi wraps; 0 = not in mask)."""
-    lab, n = label(mask)
-    if n == 0:
-        return lab
-    parent = np.arange(n + 1)
-
-    def find(a: int) -> int:
-        while parent[a] != a:
-            parent[a] = parent[parent[a]]
-            a = int(parent[a])
-        return a
-
-    def join(a: np.ndarray, b: np.ndarray) -> None:
-        for x, y in zip(a.tolist(), b.tolist(), strict=True):
-            if x and y:
-                rx, ry = find(x), find(y)
-                if rx != ry:
-                    parent[max(rx, ry)] = min(rx, ry)
-
-    join(lab[:, 0], lab[:, -1])  # across phi = 0
-    n_phi = mask.shape[1]
+    """Labels (T, P) of the connected regions of `mask` on the sphere: neighbours along theta and
+    phi (phi wraps), and across each pole (half a turn round). 0 = not in mask; a region's label is
+    1 + the flat index of its first bin, so labels sort as the regions' first bins do."""
+    n_theta, n_phi = mask.shape
+    idx = np.arange(n_theta * n_phi).reshape(n_theta, n_phi)
     half = np.roll(np.arange(n_phi), n_phi // 2)
-    join(lab[0], lab[0, half])  # across each pole
-    join(lab[-1], lab[-1, half])
-    roots = np.array([find(i) for i in range(n + 1)])
-    return roots[lab]
+    a = np.concatenate([idx[:-1].ravel(), idx.ravel(), idx[0], idx[-1]])
+    b = np.concatenate([idx[1:].ravel(), np.roll(idx, -1, axis=1).ravel(), idx[0, half], idx[-1, half]])
+    flat = mask.ravel()
+    both = flat[a] & flat[b]
+    a, b = a[both], b[both]
+    # union by the smaller root, then pointer jumping: every bin ends on its region's first bin
+    root = np.arange(n_theta * n_phi)
+    while True:
+        ra, rb = root[a], root[b]
+        if np.array_equal(ra, rb):
+            break
+        low = np.minimum(ra, rb)
+        np.minimum.at(root, ra, low)
+        np.minimum.at(root, rb, low)
+        while True:
+            up = root[root]
+            if np.array_equal(up, root):
+                break
+            root = up
+    return np.where(flat, root + 1, 0).reshape(n_theta, n_phi)
 
 
 def hint_words(

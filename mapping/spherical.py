@@ -14,7 +14,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import map_coordinates
 
 from mapping.errors import MappingError
 from mapping.grid import GridSpec, ProbabilisticMap, probability_from_q
@@ -73,6 +72,10 @@ def spherical_grid(
     c = np.asarray(centroid_ws_cm, dtype=np.float64).reshape(3)
     if not np.isfinite(c).all():
         raise MappingError(f"centroid is {c.tolist()}, expected finite numbers")
+    # scipy.ndimage for the dense resampling only: nothing else here (the coverage estimate uses the
+    # angles and directions) needs it
+    from scipy.ndimage import map_coordinates
+
     r, theta, phi, coords = _sample_coords(spec, c, n_r, n_theta, n_phi)
     n_r = r.size
     values = map_coordinates(prob, coords, order=order, mode="constant", cval=0.5, prefilter=False)

@@ -276,3 +276,71 @@ def test_a_live_estimate_runs_beside_the_mapping_loop_and_the_final_one_counts_e
     assert seen == [seen[0], len(live.contacts)] and seen[0] < len(live.contacts)
     assert final.estimate is live.estimate and 0.0 <= live.coverage <= 1.0
     assert (guide(2.0) is None) == (live.estimate.suggestion is None)  # the guide has the last one
+
+
+def _sphere_neighbours(i: int, j: int, n_theta: int, n_phi: int) -> list[tuple[int, int]]:
+    """The bins next to (i, j) on the (theta, phi) grid: phi wraps, a pole row meets itself half a
+    turn round."""
+    out = [(i, (j - 1) % n_phi), (i, (j + 1) % n_phi)]
+    for k in (i - 1, i + 1):
+        out.append((k, j) if 0 <= k < n_theta else (i, (j + n_phi // 2) % n_phi))
+    return out
+
+
+@pytest.mark.parametrize("shape", [(48, 96), (7, 13), (2, 3)])
+@pytest.mark.parametrize("share", [0.05, 0.4, 0.7, 1.0])
+def test_unexplored_regions_are_the_connected_parts_of_the_sphere(
+    shape: tuple[int, int], share: float
+) -> None:
+    from mapping.coverage import _regions
+
+    rng = np.random.default_rng(int(100 * share) + shape[0])
+    mask = rng.uniform(size=shape) < share
+    lab = _regions(mask)
+    np.testing.assert_array_equal(lab == 0, ~mask)
+    # the reference: a flood fill over the sphere's neighbours, regions numbered by their first bin
+    ref = np.zeros(shape, dtype=np.int64)
+    for start in zip(*np.nonzero(mask), strict=True):
+        if ref[start]:
+            continue
+        ref[start] = 1 + start[0] * shape[1] + start[1]
+        todo = [start]
+        while todo:
+            i, j = todo.pop()
+            for nb in _sphere_neighbours(i, j, *shape):
+                if mask[nb] and not ref[nb]:
+                    ref[nb] = ref[start]
+                    todo.append(nb)
+    np.testing.assert_array_equal(lab, ref)
+
+
+@pytest.mark.parametrize("share", [0.01, 0.2, 0.6])
+def test_bins_from_measured_is_the_exact_distance_with_phi_wrapping(share: float) -> None:
+    from scipy.ndimage import distance_transform_edt
+
+    from mapping.coverage import _bins_from_measured
+
+    rng = np.random.default_rng(int(100 * share))
+    measured = rng.uniform(size=(48, 96)) < share
+    measured[5, 3] = True
+    # the reference: scipy's exact transform on three copies side by side, the middle one kept
+    tiled = np.concatenate([measured, measured, measured], axis=1)
+    ref = distance_transform_edt(~tiled)[:, 96:192]
+    np.testing.assert_array_equal(_bins_from_measured(measured), ref)
+
+
+def test_the_fill_steps_every_unknown_bin_to_its_neighbours_mean() -> None:
+    from mapping.coverage import _fill
+
+    rng = np.random.default_rng(4)
+    r = rng.uniform(2.0, 9.0, size=(12, 20))
+    known = rng.uniform(size=r.shape) < 0.3
+    # the reference: whole-grid steps, neighbours across the pole half a turn round
+    half = np.roll(np.arange(20), 10)
+    ref = np.where(known, r, np.mean(r[known]))
+    for _ in range(50):
+        above = np.vstack([ref[:1, half], ref[:-1]])
+        below = np.vstack([ref[1:], ref[-1:, half]])
+        mean = 0.25 * (above + below + np.roll(ref, 1, axis=1) + np.roll(ref, -1, axis=1))
+        ref = np.where(known, r, mean)
+    np.testing.assert_array_equal(_fill(r, known, iterations=50), ref)
