@@ -45,29 +45,30 @@ class SharedSuggestion:
         self.asked = 0
 
     def set(
-        self, origin_cm: Sequence[float] | None, direction: Sequence[float] | None, size_cm: float = 0.0
+        self, origin_cm: Sequence[float] | None, tip_cm: Sequence[float] | None, sweep_rad: float = 0.0
     ) -> None:
-        """Store a ray (object frame = tracker frame at session start, cm) to a region about
-        `size_cm` across, or clear it (None)."""
+        """Store an arrow from `origin_cm` to `tip_cm` (object frame = tracker frame at session
+        start, cm) and the angle (rad) of the stroke round the object it asks for, or clear it
+        (None)."""
         with self._lock:
-            if origin_cm is None or direction is None:
+            if origin_cm is None or tip_cm is None:
                 self._value = None
             else:
-                ray = (tuple(float(v) for v in origin_cm), tuple(float(v) for v in direction))
-                self._value = (*ray, float(size_cm))
+                arrow = (tuple(float(v) for v in origin_cm), tuple(float(v) for v in tip_cm))
+                self._value = (*arrow, float(sweep_rad))
 
     def publish(self, est: CoverageEstimate | None, workspace: Workspace | None = None) -> None:
-        """The suggestion of an estimate (or none); an estimate made in `workspace` coordinates is
-        handed on in the tracker frame, the frame of the virtual hand."""
+        """The suggestion of an estimate (or none): the arrow the viewer shows, from the estimate's
+        centre to the target, and the stroke's angle round the object; an estimate made in
+        `workspace` coordinates is handed on in the tracker frame, the frame of the virtual hand."""
         if est is None or est.suggestion is None:
             self.set(None, None)
             return
         sug = est.suggestion
-        origin, direction = est.centre_cm, sug.direction
+        ends = np.vstack([est.centre_cm, sug.target_cm])
         if workspace is not None:
-            origin = workspace.to_tracker(origin)[0]
-            direction = workspace.rotation @ direction
-        self.set(origin, direction, math.sqrt(max(sug.area_cm2, 0.0)))
+            ends = workspace.to_tracker(ends)
+        self.set(ends[0], ends[1], sug.span_rad)
 
     def __call__(self, t_s: float) -> tuple[tuple[float, ...], tuple[float, ...], float] | None:
         with self._lock:

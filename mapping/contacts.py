@@ -19,6 +19,10 @@ CONTACT_VOXEL_CM = 0.25
 #: a fingertip sliding over a surface leaves a dense trail, the reach through the air a sparse one.
 STRAY_MIN_NEIGHBOURS = 6
 STRAY_RADIUS_CM = 1.0
+#: ... and lies in a group of such contacts (cells of this size, cm, touching one another) holding at
+#: least this share of them (or the largest group).
+STRAY_GROUP_CELL_CM = 1.5
+STRAY_GROUP_SHARE = 0.1
 
 # voxel keys pack (i, j, k) offsets into one int64: 21 bits each, +-2**20 voxels (+-2.6 km at 0.25 cm)
 _BITS = 21
@@ -121,8 +125,10 @@ def kept_mask(
     *,
     tree: cKDTree | None = None,
 ) -> np.ndarray:
-    """(N,) bool: points with at least `min_neighbours` others within `radius_cm` (the stray filter).
-    tree: a `cKDTree` of exactly these points, when the caller has one."""
+    """(N,) bool: points with at least `min_neighbours` others within `radius_cm`, and in a group of
+    them (cells of `STRAY_GROUP_CELL_CM` touching) holding at least `STRAY_GROUP_SHARE` of all such
+    points, or in the largest group (the stray filter). tree: a `cKDTree` of exactly these points,
+    when the caller has one."""
     p = np.asarray(points_cm, dtype=np.float64).reshape(-1, 3)
     n = p.shape[0]
     if n == 0:
@@ -142,6 +148,37 @@ def kept_mask(
     if edge.size:
         count = tree.query_ball_point(p[edge], radius_cm, return_length=True)
         keep[edge] = np.asarray(count, dtype=np.int64) - 1 >= min_neighbours
+    return _in_large_groups(p, keep)
+
+
+def _in_large_groups(p: np.ndarray, keep: np.ndarray) -> np.ndarray:
+    """`keep` (N,) less the points (N, 3) in groups of kept points (cells of `STRAY_GROUP_CELL_CM`,
+    touching ones joined) holding under `STRAY_GROUP_SHARE` of them, the largest group always kept:
+    where the reach starts, the fingers are slow and close together, a dense knot far from the
+    object and apart from everything the fingers touch."""
+    if keep.sum() < 2:
+        return keep
+    cells, inverse = np.unique(
+        np.floor(p[keep] / STRAY_GROUP_CELL_CM).astype(np.int64), axis=0, return_inverse=True
+    )
+    pairs = cKDTree(cells.astype(np.float64)).query_pairs(1.8, output_type="ndarray")
+    # connected groups: each cell takes the lowest label among its neighbours until none changes
+    group = np.arange(cells.shape[0])
+    while pairs.size:
+        low = np.minimum(group[pairs[:, 0]], group[pairs[:, 1]])
+        new = group.copy()
+        np.minimum.at(new, pairs[:, 0], low)
+        np.minimum.at(new, pairs[:, 1], low)
+        new = new[new]
+        if np.array_equal(new, group):
+            break
+        group = new
+    per_point = group[np.asarray(inverse).reshape(-1)]
+    size = np.bincount(per_point)
+    big = (size >= STRAY_GROUP_SHARE * per_point.size) | (size == size.max())
+    out = keep.copy()
+    out[np.flatnonzero(keep)[~big[per_point]]] = False
+    return out
     return keep
 
 

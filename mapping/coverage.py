@@ -4,8 +4,9 @@ The object's surface is estimated as a radius function r(theta, phi) about a cen
 centred sphere of `mapping.spherical`): where contacts fall in a direction, r is their mean distance;
 elsewhere it is filled in smoothly from the explored directions around it. The estimated share
 explored is the share of that surface's area lying within `touch_cm` of a contact, counting only the
-part a fingertip can reach (not the face on the table). The largest unexplored region gives the
-suggestion: a direction from the centre and a hint in plain words ("the top, facing -Y").
+part a fingertip can reach (not the face on the table). The suggestion is the stroke round the object
+that would touch the most unexplored surface: where it goes (a target and its direction from the
+centre), how far round, and a hint in plain words ("the top, facing -Y", "the middle, all round").
 
 No ground truth is used. Pure numpy/scipy. Points are (N, 3) float cm in the tracker frame (or any
 frame whose `up` is given: the direction away from the table); angles follow `mapping.spherical`.
@@ -48,8 +49,27 @@ HULL_BLEND_CM = 2.0
 HULL_MARGIN_CM = 1.0
 #: Directions x hull faces handled at once by `hull_radius` (1.6 MB of float64 per temporary).
 HULL_CHUNK_ELEMENTS = 1 << 18
-#: The suggestion aims at the direction with the most unexplored area within this angle.
-AIM_CAP_DEG = 25.0
+#: A stroke of the fingertips round the object touches a band this wide (cm): three fingertips side
+#: by side, each touching within `TOUCH_CM`. The suggestion is the stroke that would touch the most.
+STROKE_BAND_CM = 5.0
+#: A suggestion leaves out surface facing down within this height (cm) of the table.
+UNDER_CM = 2.0
+#: Unexplored area within this distance (cm) below the highest contacts, or above them, counts this
+#: many times over in choosing the stroke.
+FRONTIER_BELOW_TOP_CM = 1.0
+FRONTIER_WEIGHT = 2.0
+#: How much the explored area a stroke would pass over counts against its unexplored area.
+OVERLAP_COST = 0.5
+#: The arc a suggested stroke sweeps leaves out azimuths holding less than this share of its area.
+ARC_TRIM_SHARE = 0.1
+#: Azimuth bins round the vertical axis for the arcs of strokes.
+N_AZIMUTH_BINS = 48
+#: A stroke round this much of the object (rad) is "all round" in words.
+ALL_ROUND_RAD = 1.75 * math.pi
+#: A contact near a bin's ray also touches it when within this distance (cm) of the estimated
+#: surface along the ray; the nearest contacts by direction looked at per bin.
+RADIAL_SLACK_CM = 3.0
+LATERAL_NEIGHBOURS = 12
 #: Fewest contacts (after the stray filter) for an estimate.
 MIN_CONTACTS = 20
 #: Unexplored regions smaller than this share of the estimated surface are not suggested.
@@ -58,11 +78,13 @@ MIN_REGION_SHARE = 0.01
 
 @dataclass(frozen=True)
 class Suggestion:
-    """Where to touch next: the largest unexplored region.
+    """Where to touch next: the stroke round the object that would touch the most unexplored area.
 
     direction: (3,) unit vector from the estimate's centre; target_cm (3,): the estimated surface
-    point there (frame of the contacts); area_cm2 and share: the region's estimated area and its
-    share of the reachable surface; hint: plain words, e.g. "the top, facing -Y".
+    point there, the middle of the stroke (frame of the contacts); area_cm2 and share: the
+    unexplored area the stroke would touch and its share of the reachable surface; hint: plain
+    words, e.g. "the top, facing -Y"; span_rad: the angle the stroke goes round the object's
+    vertical axis (rad), at most once round.
     """
 
     direction: np.ndarray
@@ -70,6 +92,7 @@ class Suggestion:
     area_cm2: float
     share: float
     hint: str
+    span_rad: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -196,6 +219,46 @@ def _radius(
     return np.where(measured, r_measured, (1.0 - w) * fill + w * (hull + HULL_MARGIN_CM))
 
 
+def _near_ray(
+    pts: np.ndarray,
+    centre: np.ndarray,
+    radius: np.ndarray,
+    dirs: np.ndarray,
+    contacts: np.ndarray,
+    touch_cm: float,
+) -> np.ndarray:
+    """(T, P) bins with a contact (N, 3) within `touch_cm` of the bin's ray from `centre` (along
+    `dirs` (T, P, 3)) and within `RADIAL_SLACK_CM` of its estimated `radius` (T, P) along it, the
+    slack shrinking as the estimated surface (points `pts` (T, P, 3)) turns edge-on to the ray.
+    Between sparse contacts the estimate sags a little inside the object (a filled surface between
+    strokes), so its points there lie beyond touch of contacts that did touch the surface there;
+    the slack keeps a contact in the air, or one further along a slanting surface, from counting."""
+    rel = contacts - centre
+    r_c = np.linalg.norm(rel, axis=1)
+    ok = r_c > 1e-9
+    if ok.sum() == 0:
+        return np.zeros(radius.shape, dtype=bool)
+    rel, r_c = rel[ok], r_c[ok]
+    k = min(LATERAL_NEIGHBOURS, r_c.size)
+    r_b = radius.reshape(-1)
+    d_b = dirs.reshape(-1, 3)
+    facing = np.abs(np.sum(_normals(pts) * dirs, axis=-1)).reshape(-1)
+    # chords between unit directions, bounded by the widest the touch can make at any radius here
+    chord, idx = cKDTree(rel / r_c[:, None]).query(
+        d_b, k=k, distance_upper_bound=2.0 * touch_cm / max(float(r_b.min()), 0.5)
+    )
+    chord, idx = np.asarray(chord).reshape(r_b.size, k), np.asarray(idx).reshape(r_b.size, k)
+    found = np.isfinite(chord)
+    idx = np.where(found, idx, 0)
+    rq = r_c[idx]
+    # the contact's distance from the bin's ray: r sin(angle), with chord = 2 sin(angle / 2)
+    half = np.clip(np.where(found, chord, 2.0) / 2.0, 0.0, 1.0)
+    lateral = rq * 2.0 * half * np.sqrt(1.0 - half * half)
+    slack = RADIAL_SLACK_CM * facing[:, None]
+    ray = found & (lateral <= touch_cm) & (np.abs(rq - r_b[:, None]) <= slack) & (half < 0.7)
+    return ray.any(axis=1).reshape(radius.shape)
+
+
 def _bin_areas(r: np.ndarray, theta: np.ndarray, phi: np.ndarray) -> np.ndarray:
     """Surface area (cm^2) of each bin of the radial surface r(theta, phi): r |grad| sin(theta) dtheta
     dphi with the slope factor (capped, so that a jump in r between bins counts as a steep wall and
@@ -226,41 +289,13 @@ def _normals(points: np.ndarray) -> np.ndarray:
     return n / np.maximum(norm, 1e-12)
 
 
-def _regions(mask: np.ndarray) -> np.ndarray:
-    """Labels (T, P) of the connected regions of `mask` on the sphere: neighbours along theta and
-    phi (phi wraps), and across each pole (half a turn round). 0 = not in mask; a region's label is
-    1 + the flat index of its first bin, so labels sort as the regions' first bins do."""
-    n_theta, n_phi = mask.shape
-    idx = np.arange(n_theta * n_phi).reshape(n_theta, n_phi)
-    half = np.roll(np.arange(n_phi), n_phi // 2)
-    a = np.concatenate([idx[:-1].ravel(), idx.ravel(), idx[0], idx[-1]])
-    b = np.concatenate([idx[1:].ravel(), np.roll(idx, -1, axis=1).ravel(), idx[0, half], idx[-1, half]])
-    flat = mask.ravel()
-    both = flat[a] & flat[b]
-    a, b = a[both], b[both]
-    # union by the smaller root, then pointer jumping: every bin ends on its region's first bin
-    root = np.arange(n_theta * n_phi)
-    while True:
-        ra, rb = root[a], root[b]
-        if np.array_equal(ra, rb):
-            break
-        low = np.minimum(ra, rb)
-        np.minimum.at(root, ra, low)
-        np.minimum.at(root, rb, low)
-        while True:
-            up = root[root]
-            if np.array_equal(up, root):
-                break
-            root = up
-    return np.where(flat, root + 1, 0).reshape(n_theta, n_phi)
-
-
 def hint_words(
     offset_cm: np.ndarray,
     up: np.ndarray | tuple[float, float, float] = UP_TRACKER,
     height_share: float | None = None,
     *,
     normal: np.ndarray | None = None,
+    all_round: bool = False,
 ) -> str:
     """Plain words for a place on the object: "the top, facing -Y", "the lower part, facing +X",
     "the base, facing +X and -Y".
@@ -285,6 +320,8 @@ def hint_words(
         where = "the lower part"
     else:
         where = "the base"
+    if all_round:
+        return where if where == "the top" else f"{where}, all round"
     look = d if normal is None or not np.all(np.isfinite(normal)) else d + _unit(normal)
     horizontal = look - (look @ u) * u
     if np.linalg.norm(horizontal) < 0.3 * max(1.0, float(np.linalg.norm(look))):
@@ -381,47 +418,121 @@ def estimate(
         contacts=int(p.shape[0]),
         suggestion=None,
     )
-    return _with_suggestion(est)
+    # where next: away from what a contact has probably touched, the estimate's sag aside
+    return _with_suggestion(est, explored | _near_ray(pts, c, radius, dirs, p_all, touch_cm))
 
 
-def _with_suggestion(est: CoverageEstimate) -> CoverageEstimate:
-    """The estimate with the suggestion filled in: within the largest unexplored reachable region,
-    the bin with the most unexplored area within `AIM_CAP_DEG` of it."""
-    todo = est.reachable & ~est.explored
+def _horizontal_axes(up: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors (3,) completing `up` to a right-handed frame (for azimuths about it)."""
+    seed = np.eye(3)[int(np.argmin(np.abs(up)))]
+    e1 = seed - (seed @ up) * up
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(up, e1)
+
+
+def _arcs(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For each row of `w` (K, A), unexplored area per azimuth bin (A bins round the axis): the
+    shortest arc holding all but the nearly empty bins (under `ARC_TRIM_SHARE` of the row's mean),
+    as (first bin (K,), number of bins (K,)) — a stroke round the object that covers the row."""
+    n_k, n = w.shape
+    empty = w <= ARC_TRIM_SHARE * w.sum(axis=1, keepdims=True) / n
+    empty[empty.all(axis=1)] = False
+    # the widest run of empty bins, wrapping round, is what the stroke leaves out
+    run = np.zeros(n_k, dtype=np.int64)
+    best = np.zeros(n_k, dtype=np.int64)
+    end = np.zeros(n_k, dtype=np.int64)
+    for i in range(2 * n):
+        run = np.where(empty[:, i % n], run + 1, 0)
+        longer = run > best
+        best = np.where(longer, np.minimum(run, n), best)
+        end = np.where(longer, i, end)
+    first = np.where(best > 0, (end + 1) % n, 0)
+    return first, n - best
+
+
+def _with_suggestion(est: CoverageEstimate, touched: np.ndarray | None = None) -> CoverageEstimate:
+    """The estimate with the suggestion filled in: the stroke round the object that would touch the
+    most unexplored reachable area.
+
+    A stroke is modelled as the fingertips sliding round the object's vertical axis (through the
+    centre along `up`) at a fixed height and distance from it, touching a band `STROKE_BAND_CM` wide
+    across the circle it follows (a ring round the side, an annulus on the top), over the arc that
+    holds the band's unexplored area. Candidate circles go through the unexplored bins; each scores
+    the unexplored area it would touch less `OVERLAP_COST` times the explored area its arc passes
+    over (time lost). The best one gives the arc to sweep (`span_rad`) and the target: the middle
+    of the arc, on the circle through the mean height and distance from the axis of the unexplored
+    area it touches. `touched` (T, P): bins to count as explored for this (default `est.explored`).
+    """
+    todo = est.reachable & ~(est.explored if touched is None else touched)
+    # not under the object: a surface facing the table just above it is where a filled estimate
+    # closes the object's underside, which no fingertip reaches
+    pts = est.points_cm()
+    under = (pts @ est.up - est.floor_cm < UNDER_CM) & (_normals(pts) @ est.up < -0.5)
+    done = est.reachable & ~todo
+    todo &= ~under
     total = est.surface_cm2
     if not todo.any() or not total > 0:
         return est
-    lab = _regions(todo)
-    area = est.area_cm2
-    ids, inverse = np.unique(lab[todo], return_inverse=True)
-    region_area = np.bincount(inverse, weights=area[todo])
-    best = int(np.argmax(region_area))
-    if region_area[best] < MIN_REGION_SHARE * total:
+    u = est.up
+    e1, e2 = _horizontal_axes(u)
+    rel = est.points_cm() - est.centre_cm  # (T, P, 3)
+    height = rel @ u
+    flat = rel - height[..., None] * u
+    rho = np.linalg.norm(flat, axis=-1)
+    n_az = N_AZIMUTH_BINS
+    az_bin = np.mod(np.floor(np.arctan2(flat @ e2, flat @ e1) / (2.0 * math.pi) * n_az), n_az).astype(
+        np.int64
+    )
+    # above the highest contacts the estimate is the hull's lid, but the object may go on up: count
+    # what lies there as more than its estimated area (a frontier worth finding first)
+    top = float(np.max(est.points_cm()[est.measured] @ u)) if est.measured.any() else math.nan
+    above = (est.points_cm() @ u) > top - FRONTIER_BELOW_TOP_CM  # all False without a top
+    area = np.where(above & todo, FRONTIER_WEIGHT, 1.0) * est.area_cm2
+    step = max(1, math.ceil(int(todo.sum()) / 400))  # candidates among a subset: the score varies slowly
+    rho_k, h_k = rho[todo][::step], height[todo][::step]
+    reach = (0.5 * STROKE_BAND_CM) ** 2
+
+    def per_azimuth(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(K, M) which of the `mask` bins each candidate's band holds, and (K, A) their area by azimuth."""
+        d2 = (rho_k[:, None] - rho[mask][None, :]) ** 2 + (h_k[:, None] - height[mask][None, :]) ** 2
+        inside = d2 <= reach
+        onehot = np.zeros((int(mask.sum()), n_az))
+        onehot[np.arange(onehot.shape[0]), az_bin[mask]] = area[mask]
+        return inside, inside.astype(np.float64) @ onehot
+
+    band_todo, w_todo = per_azimuth(todo)
+    first, count = _arcs(w_todo)
+    in_arc = np.mod(np.arange(n_az)[None, :] - first[:, None], n_az) < count[:, None]  # (K, A)
+    gain = (w_todo * in_arc).sum(axis=1)
+    score = gain.copy()
+    if done.any():
+        score -= OVERLAP_COST * (per_azimuth(done)[1] * in_arc).sum(axis=1)
+    k = int(np.argmax(score))
+    if gain[k] < MIN_REGION_SHARE * total:
         return est
-    in_region = lab == ids[best]
-    dirs = directions(est.theta, est.phi)
-    cand = dirs[in_region]  # (K, 3)
-    todo_dirs = dirs[todo]
-    todo_area = area[todo]
-    if cand.shape[0] > 400:  # aim among a subset: the density varies slowly
-        cand = cand[:: math.ceil(cand.shape[0] / 400)]
-    cap = math.cos(math.radians(AIM_CAP_DEG))
-    score = ((cand @ todo_dirs.T) >= cap) @ todo_area
-    aim = cand[int(np.argmax(score))]
-    # the target is that bin's estimated surface point; the direction is from the centre to it
+    bins = band_todo[k] & in_arc[k][az_bin[todo]]
+    w = area[todo][bins]
+    length = float(count[k]) * 2.0 * math.pi / n_az
+    mid = (float(first[k]) + 0.5 * float(count[k])) * 2.0 * math.pi / n_az
+    rho_t = float(np.average(rho[todo][bins], weights=w))
+    h_t = float(np.average(height[todo][bins], weights=w))
+    target = est.centre_cm + h_t * u + rho_t * (math.cos(mid) * e1 + math.sin(mid) * e2)
+    aim = _unit(target - est.centre_cm)
     it = int(np.argmin(np.abs(est.theta - math.acos(max(-1.0, min(1.0, float(aim[2])))))))
     ip = int(np.argmin(np.abs(np.angle(np.exp(1j * (est.phi - math.atan2(aim[1], aim[0])))))))
-    target = est.centre_cm + est.radius_cm[it, ip] * aim
     normal = _normals(est.points_cm())[it, ip]
-    top = float(np.max(est.points_cm()[est.measured] @ est.up)) if est.measured.any() else math.nan
     span = top - est.floor_cm
     share_up = (float(target @ est.up) - est.floor_cm) / span if span > 0 else None
+    gain_cm2 = float(est.area_cm2[todo][bins].sum())
     sug = Suggestion(
         direction=aim,
         target_cm=target,
-        area_cm2=float(region_area[best]),
-        share=float(region_area[best] / total),
-        hint=hint_words(target - est.centre_cm, est.up, share_up, normal=normal),
+        area_cm2=gain_cm2,
+        share=gain_cm2 / total,
+        hint=hint_words(
+            target - est.centre_cm, est.up, share_up, normal=normal, all_round=length >= ALL_ROUND_RAD
+        ),
+        span_rad=length,
     )
     return replace(est, suggestion=sug)
 

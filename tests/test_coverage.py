@@ -94,6 +94,13 @@ def test_the_stray_filter_drops_a_sparse_trail_and_keeps_a_touched_surface() -> 
     keep = kept_mask(np.vstack([surface, trail]))
     assert keep[: len(surface)].mean() > 0.99
     assert not keep[len(surface) :].any()
+    # where the reach starts the fingers are slow: a dense knot, but far from everything else
+    knot = thin(np.array([60.0, 30.0, -20.0]) + rng.normal(0.0, 0.3, size=(60, 3)))
+    keep = kept_mask(np.vstack([surface, knot]))
+    assert keep[: len(surface)].mean() > 0.99
+    assert not keep[len(surface) :].any()
+    # alone it is what there is
+    assert kept_mask(knot).mean() > 0.5
 
 
 def test_a_ball_touched_all_over_is_explored_and_nothing_is_suggested() -> None:
@@ -148,6 +155,31 @@ def test_the_suggestion_never_points_through_the_table() -> None:
     assert est.centre_cm @ up > 0.0
     # the lower halves of the sides are counted as unexplored surface
     assert est.coverage < 0.75
+
+
+def test_an_untouched_band_round_a_can_is_suggested_as_one_stroke_all_round() -> None:
+    rng = np.random.default_rng(5)
+    # a can 6.6 cm across and 15 cm tall, touched all over but for the band 5-9 cm up its side
+    n = 40000
+    th = rng.uniform(0.0, 2.0 * math.pi, n)
+    h = rng.uniform(0.0, 15.0, n)
+    side = np.stack([30 + 3.3 * np.cos(th), 3.3 * np.sin(th), -h], axis=1)[(h < 5.0) | (h > 9.0)]
+    rho = 3.3 * np.sqrt(rng.uniform(0.0, 1.0, n // 4))
+    phi = rng.uniform(0.0, 2.0 * math.pi, n // 4)
+    top = np.stack([30 + rho * np.cos(phi), rho * np.sin(phi), np.full(n // 4, -15.0)], axis=1)
+    est = estimate(
+        thin(np.vstack([side, top]) + rng.normal(0.0, 0.1, (len(side) + len(top), 3))), table_cm=0.0
+    )
+    assert est is not None and est.suggestion is not None
+    sug = est.suggestion
+    # once round, at the band's height, on the can's side
+    assert sug.span_rad > 1.75 * math.pi
+    assert sug.hint == "the middle, all round"
+    assert 5.5 < -sug.target_cm[2] < 8.5
+    assert math.hypot(sug.target_cm[0] - 30.0, sug.target_cm[1]) == pytest.approx(3.3, abs=1.0)
+    # the stroke touches the whole unexplored band: 2 cm of side (4 cm less the touch at each edge)
+    band_share = (2.0 * 2 * math.pi * 3.3) / (15.0 * 2 * math.pi * 3.3 + math.pi * 3.3**2)
+    assert sug.share == pytest.approx(band_share, rel=0.35)
 
 
 @pytest.mark.parametrize(
@@ -276,42 +308,6 @@ def test_a_live_estimate_runs_beside_the_mapping_loop_and_the_final_one_counts_e
     assert seen == [seen[0], len(live.contacts)] and seen[0] < len(live.contacts)
     assert final.estimate is live.estimate and 0.0 <= live.coverage <= 1.0
     assert (guide(2.0) is None) == (live.estimate.suggestion is None)  # the guide has the last one
-
-
-def _sphere_neighbours(i: int, j: int, n_theta: int, n_phi: int) -> list[tuple[int, int]]:
-    """The bins next to (i, j) on the (theta, phi) grid: phi wraps, a pole row meets itself half a
-    turn round."""
-    out = [(i, (j - 1) % n_phi), (i, (j + 1) % n_phi)]
-    for k in (i - 1, i + 1):
-        out.append((k, j) if 0 <= k < n_theta else (i, (j + n_phi // 2) % n_phi))
-    return out
-
-
-@pytest.mark.parametrize("shape", [(48, 96), (7, 13), (2, 3)])
-@pytest.mark.parametrize("share", [0.05, 0.4, 0.7, 1.0])
-def test_unexplored_regions_are_the_connected_parts_of_the_sphere(
-    shape: tuple[int, int], share: float
-) -> None:
-    from mapping.coverage import _regions
-
-    rng = np.random.default_rng(int(100 * share) + shape[0])
-    mask = rng.uniform(size=shape) < share
-    lab = _regions(mask)
-    np.testing.assert_array_equal(lab == 0, ~mask)
-    # the reference: a flood fill over the sphere's neighbours, regions numbered by their first bin
-    ref = np.zeros(shape, dtype=np.int64)
-    for start in zip(*np.nonzero(mask), strict=True):
-        if ref[start]:
-            continue
-        ref[start] = 1 + start[0] * shape[1] + start[1]
-        todo = [start]
-        while todo:
-            i, j = todo.pop()
-            for nb in _sphere_neighbours(i, j, *shape):
-                if mask[nb] and not ref[nb]:
-                    ref[nb] = ref[start]
-                    todo.append(nb)
-    np.testing.assert_array_equal(lab, ref)
 
 
 @pytest.mark.parametrize("share", [0.01, 0.2, 0.6])

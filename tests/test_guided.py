@@ -12,6 +12,7 @@ from conftest import ROOT
 from rerun.chunk import RrdReader
 
 from app.cli import main
+from app.coverage_eval import time_to_coverage
 from app.coverage_view import SharedSuggestion
 from devices.errors import ConfigurationError
 from devices.virtual.device import VirtualLiberty
@@ -20,7 +21,7 @@ from devices.virtual.objects import get_object
 
 
 def _top_guide(t_s: float) -> tuple[tuple[float, float, float], tuple[float, float, float], float]:
-    return (30.0, 0.0, -5.0), (0.0, 0.0, -1.0), 6.0  # from the mug's middle, straight up
+    return (30.0, 0.0, -5.0), (30.0, 0.0, -9.0), 1.5  # an arrow from the mug's middle, straight up
 
 
 def test_a_guided_hand_goes_where_it_is_told() -> None:
@@ -37,6 +38,15 @@ def test_a_guided_hand_goes_where_it_is_told() -> None:
     assert (ex.in_contact(t)).all()
 
 
+@pytest.mark.parametrize(("obj", "seed"), [("cylinder", 1), ("box", 2)])
+def test_the_hand_that_follows_the_suggestions_covers_the_object_sooner(obj: str, seed: int) -> None:
+    # the closed loop as `graspmap evaluate --guided` runs it: one estimate per second of exploration
+    unguided_s, none = time_to_coverage(obj, seed, guided=False, target=0.7)
+    guided_s, strokes = time_to_coverage(obj, seed, guided=True, target=0.7)
+    assert none == 0 and strokes >= 2
+    assert guided_s < 0.8 * unguided_s
+
+
 def test_the_same_suggestions_give_the_same_paths_and_none_means_unguided_strokes() -> None:
     t = np.arange(0, 600) / 15.0
     a = guided_exploration("box", _top_guide, seed=3).positions_object_cm(t)
@@ -51,7 +61,7 @@ def test_the_same_suggestions_give_the_same_paths_and_none_means_unguided_stroke
 
 
 def test_a_bad_suggestion_is_refused_and_the_device_takes_a_guide() -> None:
-    ex = guided_exploration("sphere", lambda t_s: ((30.0, 0.0, math.nan), (0.0, 0.0, 1.0), 1.0))
+    ex = guided_exploration("sphere", lambda t_s: ((30.0, 0.0, math.nan), (30.0, 0.0, -9.0), 1.0))
     with pytest.raises(ConfigurationError, match="guide gave"):
         ex.positions_object_cm(np.array([10.0]))
     shared = SharedSuggestion()

@@ -386,18 +386,20 @@ def sample(
 
 # --- the guided hand: strokes steered to where the experimenter is told to touch next
 #: What steers a guided hand: called with the session time (s) at which the hand is free for its
-#: next stroke, it returns (origin_cm (3,), direction (3,), size_cm) in the object frame (tracker cm
-#: of the object at rest) — "touch where this ray from that point meets the surface, a region about
-#: size_cm across" — or None to carry on unguided. Plain numbers: the devices never see the mapping
-#: code that makes the suggestion.
+#: next stroke, it returns (origin_cm (3,), tip_cm (3,), sweep_rad) in the object frame (tracker cm
+#: of the object at rest) — an arrow, "touch where it points, near its tip, and sweep round the
+#: object's vertical axis about sweep_rad across there" — or None to carry on unguided. Plain
+#: numbers: the devices never see the mapping code that makes the suggestion.
 Guide = Callable[[float], "tuple[Sequence[float], Sequence[float], float] | None"]
 
-#: A guided stroke sweeps across the suggested region along the contour's horizontal direction,
-#: over this many times the region's size (at least the minimum, at most once round).
-_SWEEP_PER_SIZE = 3.0
-_SWEEP_MIN_CM = 10.0
+#: A guided stroke sweeps round the object across the suggested region, `sweep_rad` (at least the
+#: minimum length); a sweep of nearly a full turn goes all the way round.
+_SWEEP_MIN_CM = 4.0
+_FULL_RING_SHARE = 0.85
 _SWEEP_END_CM = 1.8
-#: Contour coordinates searched for the point nearest to the suggested ray.
+#: Contour coordinates searched for where the suggested arrow points; how much a point's distance
+#: short of the tip along the arrow counts against it beside its distance from the arrow's line.
+_AIM_SHORT_WEIGHT = 1.0
 _AIM_S_STEPS = 64
 _AIM_THETA_STEPS = 96
 
@@ -445,15 +447,22 @@ class GuidedExploration(Exploration):
         self._plan_s.append(s)
         self._plan_th.append(float(th))
 
-    def _aim(self, origin: np.ndarray, direction: np.ndarray) -> tuple[float, float]:
-        """Contour coordinates (s, theta) of the surface point nearest to the ray origin + t d."""
+    def _aim(self, origin: np.ndarray, tip: np.ndarray) -> tuple[float, float]:
+        """Contour coordinates (s, theta) of the surface point where the arrow from `origin` to
+        `tip` (3,) points: near its line, and not short of its tip (an arrow drawn to an estimated
+        surface that lies short of the object, or past it, still points at the right place)."""
         s = np.linspace(0.0, self.obj.contour_length_cm, _AIM_S_STEPS)
         th = np.linspace(0.0, 2.0 * math.pi, _AIM_THETA_STEPS, endpoint=False)
         ss, tt = np.meshgrid(s, th, indexing="ij")
         p = self.obj.surface_at(ss, tt) - origin
-        along = np.maximum(p @ direction, 0.0)
-        off = np.linalg.norm(p - along[..., None] * direction, axis=-1)
-        i, j = np.unravel_index(int(np.argmin(off)), off.shape)
+        length = float(np.linalg.norm(tip - origin))
+        direction = (tip - origin) / length
+        along = p @ direction
+        off = np.linalg.norm(p - np.maximum(along, 0.0)[..., None] * direction, axis=-1)
+        # short of the tip counts against a point, past it not: an estimate knows only the contacts'
+        # extent, and the object may go on beyond them (the top of a can not touched yet)
+        score = off + _AIM_SHORT_WEIGHT * np.maximum(length - along, 0.0)
+        i, j = np.unravel_index(int(np.argmin(score)), score.shape)
         return float(s[i]), float(th[j])
 
     def _plan_next(self) -> None:
@@ -468,23 +477,32 @@ class GuidedExploration(Exploration):
             self._go(s_new, th_cur + dth, rng.uniform(6.0, 11.0))
             return
         origin = np.asarray(hint[0], dtype=np.float64).reshape(3)
-        direction = np.asarray(hint[1], dtype=np.float64).reshape(3)
-        size = float(hint[2]) if len(hint) > 2 else 0.0
-        norm = float(np.linalg.norm(direction))
-        if not (norm > 0 and np.all(np.isfinite(origin)) and math.isfinite(size)):
-            raise ConfigurationError(f"guide gave {hint!r}, expected (origin (3,), direction (3,), size_cm)")
-        s_t, th_t = self._aim(origin, direction / norm)
+        tip = np.asarray(hint[1], dtype=np.float64).reshape(3)
+        arc = float(hint[2]) if len(hint) > 2 else 0.0
+        norm = float(np.linalg.norm(tip - origin))
+        if not (norm > 0 and math.isfinite(norm) and math.isfinite(arc)):
+            raise ConfigurationError(f"guide gave {hint!r}, expected (origin (3,), tip (3,), sweep_rad)")
+        s_t, th_t = self._aim(origin, tip)
         # keep the sweep clear of the contour's ends so that all three fingers, side by side
         # along it, land in the region (a sweep at the very top centre would be a point)
         s_t = float(np.clip(s_t, _SWEEP_END_CM, self.obj.contour_length_cm - _SWEEP_END_CM))
-        th_t += 2.0 * math.pi * round((th_cur - th_t) / (2.0 * math.pi))  # the nearer way round
-        radius = self._radius_at(s_t)
-        arc = min(max(_SWEEP_PER_SIZE * size, _SWEEP_MIN_CM), 2.0 * math.pi * radius)
-        half = 0.5 * arc / radius
-        # from the nearer end of the sweep across the region to the other end
-        sign = 1.0 if th_cur <= th_t else -1.0
-        self._go(s_t, th_t - sign * half, rng.uniform(5.0, 9.0))
-        self._go(s_t, th_t + sign * half, rng.uniform(6.0, 11.0))
+        p = self.obj.surface_at(np.array(s_t), np.array(th_t))
+        c = self.obj.base_centre_cm
+        radius = max(float(math.hypot(p[0] - c[0], p[1] - c[1])), 1.5)
+        # every finger passes over the whole region: the sweep is its arc plus the fingers' spread
+        lead, trail = float(self.finger_dtheta.max()), float(self.finger_dtheta.min())
+        sweep = max(arc, _SWEEP_MIN_CM / radius) + (lead - trail)
+        if sweep >= _FULL_RING_SHARE * 2.0 * math.pi:
+            # once round at the region's height, from where the hand is
+            self._go(s_t, th_cur, rng.uniform(5.0, 9.0))
+            self._go(s_t, th_cur + float(rng.choice([-1.0, 1.0])) * 2.0 * math.pi, rng.uniform(6.0, 11.0))
+        else:
+            mid = th_t - 0.5 * (lead + trail)
+            mid += 2.0 * math.pi * round((th_cur - mid) / (2.0 * math.pi))  # the nearer way round
+            # from the nearer end of the sweep across the region to the other end
+            sign = 1.0 if th_cur <= mid else -1.0
+            self._go(s_t, mid - sign * 0.5 * sweep, rng.uniform(5.0, 9.0))
+            self._go(s_t, mid + sign * 0.5 * sweep, rng.uniform(6.0, 11.0))
         object.__setattr__(self, "guided_strokes", self.guided_strokes + 1)
 
     def _hand_coords(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
