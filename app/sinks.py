@@ -12,6 +12,7 @@ import shutil
 import socket
 import sys
 import tempfile
+import threading
 import time
 import uuid
 from dataclasses import dataclass, field
@@ -163,6 +164,32 @@ def free_port(host: str = "127.0.0.1") -> int:
 
 log = logging.getLogger(__name__)
 
+#: Seconds the last flush of the stream may take, and the whole close (flush and disconnect).
+FLUSH_S = 10.0
+CLOSE_S = 20.0
+
+
+def rrd_problem(path: Path, errors: list[str] | None = None) -> str | None:
+    """What is wrong with a finished .rrd, in words (None: Rerun's reader opens it, footer and all).
+
+    Reading the footer costs milliseconds whatever the file's size. `errors`: what the close
+    reported, quoted when the file itself shows nothing more."""
+    import warnings
+
+    from rerun.chunk import RrdReader
+
+    if not path.exists():
+        return "it was not written"
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        try:
+            RrdReader(str(path))
+        except Exception as err:
+            return f"it cannot be read back ({err})"
+    if any("no footer" in str(w.message) for w in seen):
+        return "it has no footer: Rerun did not finish it" + (f" ({errors[-1]})" if errors else "")
+    return None
+
 
 @dataclass
 class RerunOutput:
@@ -180,6 +207,8 @@ class RerunOutput:
     grpc_uri: str | None = None
     messages: list[str] = field(default_factory=list)
     web_process: Any = None  # the web viewer server (a guarded `rerun` child) with --serve
+    #: what is wrong with the saved .rrd after `close()` (None: it reads back, footer and all)
+    save_problem: str | None = None
     _closed: bool = False
 
     @property
@@ -193,12 +222,29 @@ class RerunOutput:
             self._closed = True
             return
         self._closed = True
-        try:
-            self.rec.flush(timeout_sec=10.0)
-        except RuntimeError as err:  # a viewer that went away: the file sink is flushed anyway
-            log.warning("Rerun stream: %s (is the viewer still running?)", err)
-        if not self.serving:
-            self.rec.disconnect()
+        rec, serving = self.rec, self.serving
+        errors: list[str] = []
+
+        def finish() -> None:
+            try:
+                rec.flush(timeout_sec=FLUSH_S)
+            except RuntimeError as err:  # a viewer that went away: the file sink is flushed anyway
+                errors.append(str(err))
+                log.warning("Rerun stream: %s (is the viewer still running?)", err)
+            if not serving:
+                rec.disconnect()
+
+        # a file sink whose writer died (a full disk) can leave Rerun's disconnect waiting for
+        # ever: it waits in a thread of its own, for a while, and the session goes on to its end
+        closer = threading.Thread(target=finish, name="graspmap-rerun-close", daemon=True)
+        closer.start()
+        closer.join(CLOSE_S)
+        if closer.is_alive():
+            rr.unregister_shutdown()  # its exit hook would wait on the same stuck writer
+            errors.append(f"Rerun did not finish writing within {CLOSE_S:g} s")
+            log.warning("Rerun stream: %s", errors[-1])
+        if self.save_path is not None:
+            self.save_problem = rrd_problem(self.save_path, errors)
 
     def shutdown(self) -> None:
         """Close, then also stop the --serve servers (gRPC in-process, the web viewer child)."""

@@ -84,3 +84,45 @@ def test_the_summary_says_both_counts_when_the_file_and_the_map_differ(tmp_path:
     text = summary(1239, 1239, 1252)
     assert "samples.csv holds 1252 rows, the session received 1239 samples and mapped 1239" in text
     assert "samples.csv holds" not in summary(1239, 1200, 1239)
+
+
+def _file_size_limit(limit_bytes: int) -> None:
+    """In the child: writes past `limit_bytes` fail (EFBIG), as on a disk that has just filled."""
+    import resource
+    import signal
+
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (limit_bytes, limit_bytes))
+
+
+def test_a_saved_recording_the_disk_cut_short_is_said_and_nothing_hangs(tmp_path: Path) -> None:
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    env["PYTHONPATH"] = str(ROOT)
+    rrd, session = tmp_path / "cut.rrd", tmp_path / "session"
+    argv = [sys.executable, "-m", "app", "demo", "--seconds", "20", "--speed", "10", "--no-progress"]
+    p = subprocess.run(
+        [*argv, "--save", str(rrd), "--record", str(session)],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=150,
+        preexec_fn=lambda: _file_size_limit(300_000),  # the .rrd outgrows it; samples.csv does not
+    )
+    assert p.returncode == 0, p.stderr
+    [line] = [ln for ln in p.stdout.splitlines() if "WARNING" in ln]
+    assert f"the Rerun recording {rrd} is cut short" in line and "full disk" in line
+    assert rrd.stat().st_size <= 300_000
+    # what was acquired is whole: every sample of the summary is in samples.csv
+    rows = (session / "samples.csv").read_text().count("\n") - 1
+    assert f"samples: {rows} received" in p.stdout and rows == 20 * 15 * 3
+    # and a recording that was not cut says nothing of the kind
+    whole = subprocess.run(
+        [*argv, "--save", str(tmp_path / "whole.rrd"), "--record", str(tmp_path / "s2")],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=150,
+    )
+    assert whole.returncode == 0 and "WARNING" not in whole.stdout, whole.stdout

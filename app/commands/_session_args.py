@@ -175,6 +175,17 @@ class ProgressLine:
             self.stream.flush()
 
 
+def rrd_cut_message(rrd: Path, problem: str) -> str:
+    """The summary's words for a saved .rrd that did not come out whole (`app.sinks.rrd_problem`)."""
+    free = ""
+    with contextlib.suppress(OSError):
+        free = f" {shutil.disk_usage(rrd.parent).free / 1e6:.0f} MB free there"
+    return (
+        f"the Rerun recording {rrd} is cut short: {problem} (a full disk?{free}); the map and "
+        "this summary are complete"
+    )
+
+
 def format_summary(
     name: str,
     session: Session,
@@ -318,6 +329,8 @@ def run_session(
                 output.close()
         with shield:
             rows = recorder.rows if recorder is not None else None
+            if output.save_problem is not None and output.save_path is not None:
+                session.result.warnings.append(rrd_cut_message(output.save_path, output.save_problem))
             print(format_summary(name, session, output.save_path, session_dir if record else None, rows))
             if res.error is not None:
                 known = isinstance(res.error, KNOWN_ERRORS)
