@@ -135,16 +135,20 @@ def kept_mask(
         return np.zeros(0, dtype=bool)
     if min_neighbours <= 0:
         return np.ones(n, dtype=bool)
+    keep = _surely_kept(p, min_neighbours, radius_cm)
+    todo = np.flatnonzero(~keep)
+    if not todo.size:
+        return keep
     tree = cKDTree(p) if tree is None else tree
     # a point has `min_neighbours` others within the radius when its (min_neighbours + 1)-th nearest
     # point (itself first) is within it: a few nearest instead of every neighbour counted
     k = int(min_neighbours) + 1
     tol = 1e-9 * radius_cm
-    d, _ = tree.query(p, k=k, distance_upper_bound=radius_cm + tol)
-    kth = np.asarray(d, dtype=np.float64).reshape(n, -1)[:, -1]
-    keep = kth <= radius_cm
+    d, _ = tree.query(p[todo], k=k, distance_upper_bound=radius_cm + tol)
+    kth = np.asarray(d, dtype=np.float64).reshape(todo.size, -1)[:, -1]
+    keep[todo] = kth <= radius_cm
     # a k-th distance on the radius up to rounding: counted as the ball query counts (<= radius)
-    edge = np.flatnonzero(np.abs(kth - radius_cm) <= tol)
+    edge = todo[np.abs(kth - radius_cm) <= tol]
     if edge.size:
         count = tree.query_ball_point(p[edge], radius_cm, return_length=True)
         keep[edge] = np.asarray(count, dtype=np.int64) - 1 >= min_neighbours
@@ -180,6 +184,40 @@ def _in_large_groups(p: np.ndarray, keep: np.ndarray) -> np.ndarray:
     out[np.flatnonzero(keep)[~big[per_point]]] = False
     return out
     return keep
+
+
+#: `_surely_kept` counts in a dense box of at most this many voxels per point (else it decides none).
+_BOX_VOXELS_PER_POINT = 16
+
+
+def _surely_kept(p: np.ndarray, min_neighbours: int, radius_cm: float) -> np.ndarray:
+    """(N,) bool: points of (N, 3) `p` that certainly have `min_neighbours` others within `radius_cm`
+    (False: not decided). Counted in voxels of a quarter radius: any two points in the 3 x 3 x 3
+    voxels around a point's own lie within 2 sqrt(3) / 4 = 0.87 radii of each other."""
+    n = p.shape[0]
+    lo = p.min(axis=0)
+    ijk = np.floor((p - lo) / (0.25 * radius_cm)).astype(np.int64)
+    ext = ijk.max(axis=0) + 1
+    if not np.isfinite(lo).all() or int(np.prod(ext + 2)) > max(_BOX_VOXELS_PER_POINT * n, 1 << 16):
+        return np.zeros(n, dtype=bool)  # too spread out for a dense box: the tree decides them all
+    # points per voxel, framed by a layer of empty voxels, then summed over each 3 x 3 x 3 block
+    shape = tuple(int(e) + 2 for e in ext)
+    flat = np.ravel_multi_index(tuple((ijk + 1).T), shape)
+    box = np.bincount(flat, minlength=int(np.prod(shape))).reshape(shape)
+    for axis in range(3):
+        box = _sum_of_three(box, axis)
+    return box.reshape(-1)[flat] - 1 >= min_neighbours
+
+
+def _sum_of_three(a: np.ndarray, axis: int) -> np.ndarray:
+    """a[i - 1] + a[i] + a[i + 1] along `axis` (zero beyond the ends)."""
+    out = a.copy()
+    lo = [slice(None)] * 3
+    hi = [slice(None)] * 3
+    lo[axis], hi[axis] = slice(None, -1), slice(1, None)
+    out[tuple(hi)] += a[tuple(lo)]
+    out[tuple(lo)] += a[tuple(hi)]
+    return out
 
 
 def thin(points_cm: np.ndarray, voxel_cm: float = CONTACT_VOXEL_CM) -> np.ndarray:

@@ -81,7 +81,10 @@ def test_the_stray_filter_counts_neighbours_on_the_radius_as_within(
     # points on a 0.25 cm lattice: many neighbours lie exactly on the radius
     lattice = np.unique(rng.integers(0, 10, size=(250, 3)) * 0.25, axis=0)
     scattered = rng.uniform(0.0, 2.5, size=(150, 3))
-    for p in (lattice, scattered, np.vstack([lattice, lattice[:20]])):  # duplicates count as neighbours
+    dense = rng.normal(1.0, 0.4, size=(400, 3))  # most points decided by their voxel counts alone
+    far = np.vstack([dense, [[900.0, 0.0, 0.0]]])  # too spread out for counting voxels: all by the tree
+    duplicated = np.vstack([lattice, lattice[:20]])  # duplicates count as neighbours
+    for p in (lattice, scattered, dense, far, duplicated):
         d2 = ((p[:, None, :] - p[None, :, :]) ** 2).sum(axis=-1)
         brute = (d2 <= radius * radius).sum(axis=1) - 1 >= min_neighbours
         np.testing.assert_array_equal(kept_mask(p, min_neighbours, radius), brute)
