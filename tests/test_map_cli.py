@@ -5,7 +5,6 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-import threading
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +12,6 @@ import pytest
 from conftest import ROOT, run_graspmap, write_samples_csv
 
 from app.cli import main
-from app.commands.map import importing
 from app.export import probability_grid
 from mapping.grid import GridSpec, ProbabilisticMap
 from mapping.pointcloud import read_cloud
@@ -300,17 +298,6 @@ def test_no_shape_skips_the_fit(tmp_path: Path, capsys: pytest.CaptureFixture[st
     assert "shape:" not in capsys.readouterr().out
     with np.load(out) as z:
         assert "evidence_probability" in z.files and "extent_cm" not in z.files
-
-
-def test_the_summary_modules_import_beside_the_load_and_the_thread_is_joined() -> None:
-    assert "tabnanny" not in sys.modules
-    with importing(("graspmap_no_such_module", "tabnanny")):  # a failed import does not stop the rest
-        pass
-    assert "tabnanny" in sys.modules
-    assert not [t for t in threading.enumerate() if t.name == "graspmap-map-imports"]
-    with pytest.raises(ZeroDivisionError), importing(("graspmap_no_such_module",)):
-        1 / 0  # noqa: B018 - an error in the body comes through, the thread joined first
-    assert not [t for t in threading.enumerate() if t.name == "graspmap-map-imports"]
 
 
 @pytest.mark.parametrize(("preset", "expected"), [(None, "1"), ("2", "2")])

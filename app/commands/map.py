@@ -6,12 +6,8 @@ and write the exports (npz, PLY). The same model and intervals as a live session
 from __future__ import annotations
 
 import argparse
-import importlib
 import math
 import sys
-import threading
-from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -30,30 +26,6 @@ if TYPE_CHECKING:
 
 #: Rows fed to the engine at a time (progress is reported between them).
 FEED_ROWS = 1 << 16
-#: What the full summary imports after the load (scipy: a quarter of a second on a quiet machine).
-SUMMARY_MODULES: tuple[str, ...] = ("mapping.contacts", "mapping.shape", "mapping.coverage")
-
-
-@contextmanager
-def importing(names: Sequence[str]) -> Iterator[None]:
-    """Import `names` in a thread of its own while the body runs (the CSV parse waits in pyarrow's
-    threads with the GIL released, so the imports take no time of their own); the thread is joined
-    on leaving, before the caller imports anything itself. A failed import is left for the caller's
-    own import to raise."""
-
-    def run() -> None:
-        for name in names:
-            try:
-                importlib.import_module(name)
-            except Exception:  # the caller's own import raises it where it is needed
-                continue
-
-    thread = threading.Thread(target=run, name="graspmap-map-imports", daemon=True)
-    thread.start()
-    try:
-        yield
-    finally:
-        thread.join()
 
 
 def add_parser(subparsers: Any) -> None:
@@ -188,17 +160,15 @@ def map_recording(
         args.tip_offset,
     )
     reading = None if progress is None else (lambda f: progress("reading", f))
+    loaded = load_samples(recording, progress=reading)
+    mapper = IntervalMapper(cfg, make_backend(cfg, cloud=args.fuse_cloud), intervals=history)
     # the coverage and the surface need the contacts (scipy): not for a bare `map --no-shape`
-    summary = bool(
+    contacts = None
+    if (
         not getattr(args, "no_shape", False)
         or getattr(args, "export", None)
         or getattr(args, "surface", None)
-    )
-    with importing(SUMMARY_MODULES if summary else ()):
-        loaded = load_samples(recording, progress=reading)
-    mapper = IntervalMapper(cfg, make_backend(cfg, cloud=args.fuse_cloud), intervals=history)
-    contacts = None
-    if summary:
+    ):
         from mapping.contacts import ContactSet
 
         contacts = ContactSet()
