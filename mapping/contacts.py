@@ -135,6 +135,13 @@ def kept_mask(
         return np.zeros(0, dtype=bool)
     if min_neighbours <= 0:
         return np.ones(n, dtype=bool)
+    return _in_large_groups(p, _with_neighbours(p, min_neighbours, radius_cm, tree))
+
+
+def _with_neighbours(
+    p: np.ndarray, min_neighbours: int, radius_cm: float, tree: cKDTree | None
+) -> np.ndarray:
+    """(N,) bool: points of (N, 3) `p` with at least `min_neighbours` (> 0) others within `radius_cm`."""
     keep = _surely_kept(p, min_neighbours, radius_cm)
     todo = np.flatnonzero(~keep)
     if not todo.size:
@@ -152,7 +159,7 @@ def kept_mask(
     if edge.size:
         count = tree.query_ball_point(p[edge], radius_cm, return_length=True)
         keep[edge] = np.asarray(count, dtype=np.int64) - 1 >= min_neighbours
-    return _in_large_groups(p, keep)
+    return keep
 
 
 def _in_large_groups(p: np.ndarray, keep: np.ndarray) -> np.ndarray:
@@ -162,9 +169,10 @@ def _in_large_groups(p: np.ndarray, keep: np.ndarray) -> np.ndarray:
     object and apart from everything the fingers touch."""
     if keep.sum() < 2:
         return keep
-    cells, inverse = np.unique(
-        np.floor(p[keep] / STRAY_GROUP_CELL_CM).astype(np.int64), axis=0, return_inverse=True
-    )
+    ijk = np.floor(p[keep] / STRAY_GROUP_CELL_CM).astype(np.int64)
+    # the distinct cells in (i, j, k) order, as np.unique(axis=0) gives them, by their packed keys
+    _, first, inverse = np.unique(_keys(ijk), return_index=True, return_inverse=True)
+    cells = ijk[first]
     pairs = cKDTree(cells.astype(np.float64)).query_pairs(1.8, output_type="ndarray")
     # connected groups: each cell takes the lowest label among its neighbours until none changes
     group = np.arange(cells.shape[0])
@@ -183,7 +191,6 @@ def _in_large_groups(p: np.ndarray, keep: np.ndarray) -> np.ndarray:
     out = keep.copy()
     out[np.flatnonzero(keep)[~big[per_point]]] = False
     return out
-    return keep
 
 
 #: `_surely_kept` counts in a dense box of at most this many voxels per point (else it decides none).

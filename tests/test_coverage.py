@@ -73,10 +73,12 @@ def test_contact_set_holds_the_mean_and_count_of_each_voxel() -> None:
 
 
 @pytest.mark.parametrize("radius", [0.25, 0.5, 0.75, 1.0, 0.25 * math.sqrt(2.0)])
-@pytest.mark.parametrize("min_neighbours", [0, 1, 3, 6, 10])
+@pytest.mark.parametrize("min_neighbours", [1, 3, 6, 10])
 def test_the_stray_filter_counts_neighbours_on_the_radius_as_within(
     radius: float, min_neighbours: int
 ) -> None:
+    from mapping.contacts import _with_neighbours
+
     rng = np.random.default_rng(int(100 * radius) + min_neighbours)
     # points on a 0.25 cm lattice: many neighbours lie exactly on the radius
     lattice = np.unique(rng.integers(0, 10, size=(250, 3)) * 0.25, axis=0)
@@ -87,7 +89,7 @@ def test_the_stray_filter_counts_neighbours_on_the_radius_as_within(
     for p in (lattice, scattered, dense, far, duplicated):
         d2 = ((p[:, None, :] - p[None, :, :]) ** 2).sum(axis=-1)
         brute = (d2 <= radius * radius).sum(axis=1) - 1 >= min_neighbours
-        np.testing.assert_array_equal(kept_mask(p, min_neighbours, radius), brute)
+        np.testing.assert_array_equal(_with_neighbours(p, min_neighbours, radius, None), brute)
 
 
 def test_the_stray_filter_drops_a_sparse_trail_and_keeps_a_touched_surface() -> None:
