@@ -226,8 +226,10 @@ def _near_ray(
     dirs: np.ndarray,
     contacts: np.ndarray,
     touch_cm: float,
+    among: np.ndarray | None = None,
 ) -> np.ndarray:
-    """(T, P) bins with a contact (N, 3) within `touch_cm` of the bin's ray from `centre` (along
+    """(T, P) bins (of those in `among` (T, P) bool, default all; the others False) with a contact
+    (N, 3) within `touch_cm` of the bin's ray from `centre` (along
     `dirs` (T, P, 3)) and within `RADIAL_SLACK_CM` of its estimated `radius` (T, P) along it, the
     slack shrinking as the estimated surface (points `pts` (T, P, 3)) turns edge-on to the ray.
     Between sparse contacts the estimate sags a little inside the object (a filled surface between
@@ -240,12 +242,16 @@ def _near_ray(
         return np.zeros(radius.shape, dtype=bool)
     rel, r_c = rel[ok], r_c[ok]
     k = min(LATERAL_NEIGHBOURS, r_c.size)
-    r_b = radius.reshape(-1)
-    d_b = dirs.reshape(-1, 3)
-    facing = np.abs(np.sum(_normals(pts) * dirs, axis=-1)).reshape(-1)
+    pick = np.flatnonzero(np.ones(radius.size, dtype=bool) if among is None else among.reshape(-1))
+    out = np.zeros(radius.size, dtype=bool)
+    if not pick.size:
+        return out.reshape(radius.shape)
+    r_b = radius.reshape(-1)[pick]
+    d_b = dirs.reshape(-1, 3)[pick]
+    facing = np.abs(np.sum(_normals(pts) * dirs, axis=-1)).reshape(-1)[pick]
     # chords between unit directions, bounded by the widest the touch can make at any radius here
     chord, idx = cKDTree(rel / r_c[:, None]).query(
-        d_b, k=k, distance_upper_bound=2.0 * touch_cm / max(float(r_b.min()), 0.5)
+        d_b, k=k, distance_upper_bound=2.0 * touch_cm / max(float(radius.min()), 0.5)
     )
     chord, idx = np.asarray(chord).reshape(r_b.size, k), np.asarray(idx).reshape(r_b.size, k)
     found = np.isfinite(chord)
@@ -256,7 +262,8 @@ def _near_ray(
     lateral = rq * 2.0 * half * np.sqrt(1.0 - half * half)
     slack = RADIAL_SLACK_CM * facing[:, None]
     ray = found & (lateral <= touch_cm) & (np.abs(rq - r_b[:, None]) <= slack) & (half < 0.7)
-    return ray.any(axis=1).reshape(radius.shape)
+    out[pick] = ray.any(axis=1)
+    return out.reshape(radius.shape)
 
 
 def _bin_areas(r: np.ndarray, theta: np.ndarray, phi: np.ndarray) -> np.ndarray:
@@ -419,7 +426,8 @@ def estimate(
         suggestion=None,
     )
     # where next: away from what a contact has probably touched, the estimate's sag aside
-    return _with_suggestion(est, explored | _near_ray(pts, c, radius, dirs, p_all, touch_cm))
+    # (only the bins not explored already need the rays)
+    return _with_suggestion(est, explored | _near_ray(pts, c, radius, dirs, p_all, touch_cm, ~explored))
 
 
 def _horizontal_axes(up: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
