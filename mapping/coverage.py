@@ -58,6 +58,10 @@ UNDER_CM = 2.0
 #: many times over in choosing the stroke.
 FRONTIER_BELOW_TOP_CM = 1.0
 FRONTIER_WEIGHT = 2.0
+#: The top is open (not found yet) while the surface at the highest contacts faces up less than this.
+OPEN_TOP_FACING = 0.5
+#: ... and a stroke just above them is expected to find this share of a band of side there.
+OPEN_TOP_FINDS = 0.5
 #: How much the explored area a stroke would pass over counts against its unexplored area.
 OVERLAP_COST = 0.5
 #: The arc a suggested stroke sweeps leaves out azimuths holding less than this share of its area.
@@ -469,7 +473,10 @@ def _with_suggestion(est: CoverageEstimate, touched: np.ndarray | None = None) -
     the unexplored area it would touch less `OVERLAP_COST` times the explored area its arc passes
     over (time lost). The best one gives the arc to sweep (`span_rad`) and the target: the middle
     of the arc, on the circle through the mean height and distance from the axis of the unexplored
-    area it touches. `touched` (T, P): bins to count as explored for this (default `est.explored`).
+    area it touches. While no top has been found (the surface at the highest contacts faces
+    sideways), a stroke all round just above them is expected to find `OPEN_TOP_FINDS` of a band of
+    side, and wins when no candidate scores more. `touched` (T, P): bins to count as explored for
+    this (default `est.explored`).
     """
     todo = est.reachable & ~(est.explored if touched is None else touched)
     # not under the object: a surface facing the table just above it is where a filled estimate
@@ -524,6 +531,17 @@ def _with_suggestion(est: CoverageEstimate, touched: np.ndarray | None = None) -
     mid = (float(first[k]) + 0.5 * float(count[k])) * 2.0 * math.pi / n_az
     rho_t = float(np.average(rho[todo][bins], weights=w))
     h_t = float(np.average(height[todo][bins], weights=w))
+    gain_cm2 = float(est.area_cm2[todo][bins].sum())
+    # while the highest contacts are on a side (their surface faces sideways, no top found yet), the
+    # object goes on up beyond the estimate's lid: a stroke round it just above them finds at least
+    # half a band of side
+    rim = est.measured & above
+    if rim.any() and float(np.median(_normals(pts)[rim] @ u)) < OPEN_TOP_FACING:
+        rho_rim = float(np.median(rho[rim]))
+        found = 2.0 * math.pi * rho_rim * OPEN_TOP_FINDS * STROKE_BAND_CM
+        if found > score[k]:
+            rho_t, h_t = rho_rim, float(np.max(height[rim])) + 0.5 * STROKE_BAND_CM
+            mid, length, gain_cm2 = 0.0, 2.0 * math.pi, found
     target = est.centre_cm + h_t * u + rho_t * (math.cos(mid) * e1 + math.sin(mid) * e2)
     aim = _unit(target - est.centre_cm)
     it = int(np.argmin(np.abs(est.theta - math.acos(max(-1.0, min(1.0, float(aim[2])))))))
@@ -531,7 +549,6 @@ def _with_suggestion(est: CoverageEstimate, touched: np.ndarray | None = None) -
     normal = _normals(est.points_cm())[it, ip]
     span = top - est.floor_cm
     share_up = (float(target @ est.up) - est.floor_cm) / span if span > 0 else None
-    gain_cm2 = float(est.area_cm2[todo][bins].sum())
     sug = Suggestion(
         direction=aim,
         target_cm=target,

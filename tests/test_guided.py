@@ -43,7 +43,7 @@ def test_the_hand_that_follows_the_suggestions_covers_the_object_sooner(obj: str
     # the closed loop as `graspmap evaluate --guided` runs it: one estimate per second of exploration
     unguided_s, none = time_to_coverage(obj, seed, guided=False, target=0.7)
     guided_s, strokes = time_to_coverage(obj, seed, guided=True, target=0.7)
-    assert none == 0 and strokes >= 2
+    assert none == 0 and strokes >= 1
     assert guided_s < 0.8 * unguided_s
 
 
