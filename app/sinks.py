@@ -15,6 +15,7 @@ import tempfile
 import threading
 import time
 import uuid
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import timedelta
 from pathlib import Path
@@ -216,8 +217,9 @@ class RerunOutput:
         """True with --serve: the command may keep the process alive for the web viewer."""
         return self.web_url is not None
 
-    def close(self) -> None:
-        """Flush and disconnect every sink; the .rrd then has its footer."""
+    def close(self, hurry: Callable[[], bool] | None = None) -> None:
+        """Flush and disconnect every sink; the .rrd then has its footer. `hurry`: polled while
+        Rerun finishes; once it says True (a Ctrl-C meanwhile) the close stops waiting."""
         if self._closed or self.rec is None:
             self._closed = True
             return
@@ -238,10 +240,17 @@ class RerunOutput:
         # ever: it waits in a thread of its own, for a while, and the session goes on to its end
         closer = threading.Thread(target=finish, name="graspmap-rerun-close", daemon=True)
         closer.start()
-        closer.join(CLOSE_S)
+        deadline = time.monotonic() + CLOSE_S
+        while closer.is_alive() and time.monotonic() < deadline and not (hurry is not None and hurry()):
+            closer.join(0.1)
         if closer.is_alive():
             rr.unregister_shutdown()  # its exit hook would wait on the same stuck writer
-            errors.append(f"Rerun did not finish writing within {CLOSE_S:g} s")
+            hurried = hurry is not None and hurry()
+            errors.append(
+                "stopped waiting for Rerun (Ctrl-C)"
+                if hurried
+                else f"Rerun did not finish writing within {CLOSE_S:g} s"
+            )
             log.warning("Rerun stream: %s", errors[-1])
         if self.save_path is not None:
             self.save_problem = rrd_problem(self.save_path, errors)

@@ -735,16 +735,12 @@ class RerunStreamer:
         self.log_event(DeviceEvent(kind, message, t_s), t_s)
 
     def close(self) -> None:
-        """Send what is buffered and flush the stream (the sinks are closed by `app.sinks`)."""
+        """Send what is buffered (`app.sinks.RerunOutput.close` flushes the stream and closes the
+        sinks, once, with a time limit)."""
         if self._closed:
             return
         self._closed = True
         self.flush_samples()
-        if self.rec is not None:
-            try:
-                self.rec.flush(timeout_sec=10.0)
-            except RuntimeError as err:  # a spawned viewer that died; file sinks are written anyway
-                log.warning("Rerun stream: %s (is the viewer still running?)", err)
 
     def __enter__(self) -> RerunStreamer:
         return self

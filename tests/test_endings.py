@@ -129,3 +129,43 @@ def test_repeated_ctrl_c_while_finishing_loses_nothing(tmp_path: Path) -> None:
         assert int(z["samples_used"]) > 0
     toml = tomllib.loads((tmp_path / "s" / "session.toml").read_text())
     assert "end_time" in toml["session"]
+
+
+def test_a_viewer_that_never_answers_delays_the_end_a_bounded_time_and_ctrl_c_skips_it(
+    tmp_path: Path,
+) -> None:
+    import socket
+
+    from app.sinks import CLOSE_S
+
+    with socket.socket() as silent:  # accepts the connection, never speaks: a hung viewer
+        silent.bind(("127.0.0.1", 0))
+        silent.listen(4)
+        url = f"rerun+http://127.0.0.1:{silent.getsockname()[1]}/proxy"
+
+        def demo(name: str) -> subprocess.Popen[str]:
+            argv = [sys.executable, "-m", "app", "demo", "--speed", "10", "--seconds", "20", "--connect", url]
+            return subprocess.Popen(
+                [*argv, "--no-progress", "--record", str(tmp_path / name)],
+                cwd=ROOT,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+            )
+
+        # left alone, Rerun's close gives up after its limit and the session ends normally
+        out, err = demo("alone").communicate(timeout=120 + CLOSE_S)
+        assert f"Rerun did not finish writing within {CLOSE_S:g} s" in err, err
+        assert "session ended (seconds)" in out and "Traceback" not in err
+        # Ctrl-C, again and again: the session ends, and the close stops waiting for the viewer
+        proc = demo("hurried")
+        assert proc.stderr is not None
+        for line in proc.stderr:
+            if "configured:" in line:
+                break
+        while proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            time.sleep(0.3)
+        out, rest = proc.communicate(timeout=60)
+        assert "stopped waiting for Rerun (Ctrl-C)" in rest, rest
+        assert "Traceback" not in rest and "session ended" in out, rest

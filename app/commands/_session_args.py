@@ -326,7 +326,8 @@ def run_session(
             with InterruptShield() as shield:
                 if progress is not None:
                     progress.end()
-                output.close()
+                # a Ctrl-C during the finish (counted there or here) means "quit": no waiting on Rerun
+                output.close(hurry=lambda: shield.count > 0 or session.result.interrupts_during_finish > 0)
         with shield:
             rows = recorder.rows if recorder is not None else None
             if output.save_problem is not None and output.save_path is not None:
