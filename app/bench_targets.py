@@ -25,6 +25,8 @@ SAMPLE_SESSION = ROOT / "recordings" / "sample-bottle-90s"
 
 #: whole-process time of `graspmap map` (full summary) over the OctoMap script's, per sample count
 E2E_RATIO_LIMITS: dict[int, float] = {1_000_000: 1.0, 10_000_000: 0.5}
+E2E_STRICT = frozenset({1_000_000})  # "below 1.0x" at 1 M; "at most 0.5x" at 10 M
+E2E_REPEAT = 3  # runs of each side, best kept, for the targets up to 2 M samples
 SHAPE_LIMIT_S = 0.050  # the shape summary on about 3000 occupied cells
 SHAPE_CELLS = 3000
 MEMORY_LIMIT = 2.0  # peak resident memory of `map` over the raw arrays of its samples
@@ -118,19 +120,23 @@ def _verdict(met: bool) -> str:
 
 def end_to_end(n: int, tmp: Path, repeat: int) -> dict[str, Any]:
     """`graspmap map CSV` (full summary) and the OctoMap script on one n-sample CSV: best wall of
-    `repeat` each, and `map`'s peak memory against the raw arrays of its samples."""
+    `repeat` (at least E2E_REPEAT up to 2 M samples) each, in turn, and `map`'s peak memory against
+    the raw arrays of its samples."""
     from app.bench import OCTOMAP_SCRIPT, octomap_available, write_samples_csv
 
     csv = tmp / f"samples-{n}.csv"
     write_samples_csv(csv, n)
-    repeat = repeat if n <= 2_000_000 else 1  # the script takes tens of seconds at 10 M
-    ours = min(
-        (
-            _run_measured([sys.executable, "-m", "app", "map", str(csv), "--no-progress"])
-            for _ in range(repeat)
-        ),
-        key=lambda r: r["wall_s"],
-    )
+    # a second-long process swings with the machine: best of a few runs each, taken in turn (A B A
+    # B) so both sides see the same moments; the script takes tens of seconds at 10 M: once there
+    repeat = max(repeat, E2E_REPEAT) if n <= 2_000_000 else 1
+    mine = [sys.executable, "-m", "app", "map", str(csv), "--no-progress"]
+    theirs = [sys.executable, "-c", OCTOMAP_SCRIPT, str(csv)] if octomap_available() else None
+    runs: dict[str, list[dict[str, Any]]] = {"ours": [], "script": []}
+    for _ in range(repeat):
+        runs["ours"].append(_run_measured(mine))
+        if theirs is not None:
+            runs["script"].append(_run_measured(theirs))
+    ours = min(runs["ours"], key=lambda r: r["wall_s"])
     peak = _run_measured([sys.executable, "-c", _PEAK_WRAPPER, "app", "map", str(csv), "--no-progress"])
     row: dict[str, Any] = {
         "samples": n,
@@ -140,12 +146,10 @@ def end_to_end(n: int, tmp: Path, repeat: int) -> dict[str, Any]:
         "raw_bytes": n * RAW_BYTES_PER_SAMPLE,
         "script_s": None,
         "ratio": None,
+        "runs_each": repeat,
     }
-    if octomap_available():
-        script = min(
-            (_run_measured([sys.executable, "-c", OCTOMAP_SCRIPT, str(csv)]) for _ in range(repeat)),
-            key=lambda r: r["wall_s"],
-        )
+    if runs["script"]:
+        script = min(runs["script"], key=lambda r: r["wall_s"])
         row["script_s"] = script["wall_s"]
         row["script_peak_bytes"] = script["peak_bytes"]
         row["ratio"] = ours["wall_s"] / script["wall_s"]
@@ -424,8 +428,10 @@ def verdicts(res: dict[str, Any]) -> list[dict[str, Any]]:
             add(
                 f"map {n / 1e6:g} M samples vs OctoMap script",
                 f"{e['map_s']:.2f} s vs {e['script_s']:.2f} s = {e['ratio']:.2f}x",
-                f"<= {limit:g}x" if limit else "(no target at this size)",
-                None if limit is None else e["ratio"] <= limit,
+                f"{'<' if n in E2E_STRICT else '<='} {limit:g}x; best of {e.get('runs_each', 1)} each"
+                if limit
+                else "(no target at this size)",
+                None if limit is None else (e["ratio"] < limit if n in E2E_STRICT else e["ratio"] <= limit),
             )
     if res.get("end_to_end"):
         big = max(res["end_to_end"], key=lambda e: e["samples"])

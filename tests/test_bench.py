@@ -155,6 +155,7 @@ def test_targets_measure_everything_in_one_run() -> None:
     res = measure_targets(e2e_sizes=(3000,), study_sessions=2, live_seconds=3.0)
     e2e = res["end_to_end"][0]
     assert e2e["samples"] == 3000 and e2e["map_s"] > 0 and e2e["map_peak_bytes"] > 10e6
+    assert e2e["runs_each"] == 3  # a second-long process: best of three each, taken in turn
     assert res["shape"]["cells"] >= 3000 and res["shape"]["seconds"] > 0
     # what `map` imports is a fact, not a timing: no optimiser, no Rerun, no scipy without the shape
     assert res["imports"]["met"], res["imports"]
@@ -191,6 +192,18 @@ def test_target_verdicts_say_not_met() -> None:
         "shape summary, 3000 occupied cells": True,
     }
     assert format_targets({**res, "targets": verdicts(res)}).count("NOT MET") == 2
+
+
+def test_one_million_must_be_below_the_script_and_ten_million_at_most_half() -> None:
+    from app.bench_targets import verdicts
+
+    def met(n: int, ratio: float) -> bool | None:
+        row = {"samples": n, "map_s": ratio, "script_s": 1.0, "ratio": ratio, "runs_each": 3}
+        res = {"end_to_end": [{**row, "map_peak_bytes": 1.0, "raw_bytes": 1.0}]}
+        return next(r["met"] for r in verdicts(res) if r["target"].startswith("map "))
+
+    assert met(1_000_000, 0.99) is True and met(1_000_000, 1.0) is False  # "below 1.0x"
+    assert met(10_000_000, 0.5) is True and met(10_000_000, 0.51) is False  # "at most 0.5x"
 
 
 @pytest.mark.slow
