@@ -30,6 +30,7 @@ E2E_REPEAT = 3  # runs of each side, best kept, for the targets up to 2 M sample
 SHAPE_LIMIT_S = 0.050  # the shape summary on about 3000 occupied cells
 SHAPE_CELLS = 3000
 MEMORY_LIMIT = 2.0  # peak resident memory of `map` over the raw arrays of its samples
+MEMORY_TARGET_SAMPLES = 10_000_000  # ... at this many samples and more (fixed costs dominate below)
 RAW_BYTES_PER_SAMPLE = 40  # float64 time, int64 station, 3 float64 coordinates
 STUDY_LIMIT_S = 10.0  # 100 sessions of 90 s
 LIVE_STATIONS = 16
@@ -433,8 +434,9 @@ def verdicts(res: dict[str, Any]) -> list[dict[str, Any]]:
                 else "(no target at this size)",
                 None if limit is None else (e["ratio"] < limit if n in E2E_STRICT else e["ratio"] <= limit),
             )
-    if res.get("end_to_end"):
-        big = max(res["end_to_end"], key=lambda e: e["samples"])
+    big_runs = [e for e in res.get("end_to_end", []) if e["samples"] >= MEMORY_TARGET_SAMPLES]
+    if big_runs:  # the memory target is the hour-scale recording's
+        big = max(big_runs, key=lambda e: e["samples"])
         ratio = big["map_peak_bytes"] / big["raw_bytes"]
         add(
             f"peak memory, map {big['samples'] / 1e6:g} M samples",

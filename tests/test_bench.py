@@ -165,7 +165,8 @@ def test_targets_measure_everything_in_one_run() -> None:
     assert live["samples"] == live["expected_samples"] == 16 * 240 * 3
     assert live["rrd_bytes"] > 0 and live["cpu_save_s"] > 0
     names = [t["target"] for t in res["targets"]]
-    assert any("peak memory" in n for n in names) and any("logging to Rerun" in n for n in names)
+    assert any("logging to Rerun" in n for n in names)
+    assert not any("peak memory" in n for n in names)  # judged at 10 M samples only
     assert "targets met:" in format_targets(res)
 
 
@@ -203,6 +204,8 @@ def test_one_million_must_be_below_the_script_and_ten_million_at_most_half() -> 
         return next(r["met"] for r in verdicts(res) if r["target"].startswith("map "))
 
     assert met(1_000_000, 0.99) is True and met(1_000_000, 1.0) is False  # "below 1.0x"
+    one_m = {"samples": 1_000_000, "map_s": 1.0, "script_s": 1.0, "ratio": 1.0, "map_peak_bytes": 9e9}
+    assert not any("memory" in r["target"] for r in verdicts({"end_to_end": [{**one_m, "raw_bytes": 4e7}]}))
     assert met(10_000_000, 0.5) is True and met(10_000_000, 0.51) is False  # "at most 0.5x"
 
 

@@ -123,12 +123,12 @@ def run(args: argparse.Namespace) -> int:
     def say(what: str) -> None:
         print(f"graspmap bench: {what}", file=sys.stderr, flush=True)
 
-    res: dict[str, Any] = {}
-    if not args.targets_only:
-        res = _measurements(args, sizes, loop, pick, say)
-    if not args.no_targets:
-        from app.bench_targets import format_targets, measure_targets
+    from app.bench_targets import format_targets, measure_targets
 
+    # the targets first, on a machine the gigabyte-sized update runs have not churned yet (a process
+    # started after them ran a tenth slower while the kernel reclaimed their memory); printed last
+    targets = None
+    if not args.no_targets:
         text = args.target_sizes or base["target_sizes"]
         targets = measure_targets(
             e2e_sizes=[_count("target-sizes", t) for t in str(text).split(",") if t.strip()],
@@ -137,6 +137,10 @@ def run(args: argparse.Namespace) -> int:
             repeat=max(1, pick("repeat")),
             progress=say,
         )
+    res: dict[str, Any] = {}
+    if not args.targets_only:
+        res = _measurements(args, sizes, loop, pick, say)
+    if targets is not None:
         res["targets"] = targets
     if args.json:
         print(json.dumps(res, indent=2))
