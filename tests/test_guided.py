@@ -106,3 +106,23 @@ def test_map_writes_the_surface_and_the_coverage(tmp_path: Path, capsys: pytest.
         assert 0.7 < float(z["coverage"]) <= 1.0
     assert b"element face" in ply.read_bytes()[:400]
     assert main(["map", str(sample), "--surface", str(tmp_path / "no" / "m.ply"), "--no-progress"]) == 2
+
+
+def test_the_truth_knowing_guide_of_the_oracle_tool_picks_the_uncovered_band() -> None:
+    from tools.guided_oracle import _best_stroke
+
+    ex = exploration("cylinder", seed=0)
+    obj = ex.obj
+    s = np.linspace(0.0, obj.contour_length_cm, 200)
+    th = np.linspace(0.0, 2.0 * math.pi, 180, endpoint=False)
+    pts = obj.surface_at(*np.meshgrid(s, th, indexing="ij")).reshape(-1, 3)
+    height = obj.base_centre_cm[2] - pts[:, 2]  # tracker +Z is down
+    radius = np.hypot(*(pts - obj.base_centre_cm)[:, :2].T)
+    # all touched but a band of the side at 60-70 % of the height, on the +Y half of the can
+    band = (radius > 0.95 * radius.max()) & (height > 0.6 * obj.height_cm) & (height < 0.7 * obj.height_cm)
+    band &= pts[:, 1] > obj.base_centre_cm[1]
+    assert band.sum() > 50
+    _origin, tip, sweep = _best_stroke(ex, pts[band])
+    assert 0.55 * obj.height_cm < obj.base_centre_cm[2] - tip[2] < 0.75 * obj.height_cm  # its height
+    assert tip[1] > obj.base_centre_cm[1] and 0.0 < sweep < 2.0 * math.pi  # over its half, not all round
+    assert _best_stroke(ex, pts[:0]) is None  # nothing left to find: no stroke
