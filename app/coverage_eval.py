@@ -9,7 +9,7 @@ touches. Deterministic given the seeds (no clocks, no I/O). Used by `graspmap ev
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -182,26 +182,37 @@ def time_to_coverage(
     for the next strokes), until the true coverage reaches `target`; (seconds, guided strokes)."""
     suggestion = SharedSuggestion()
     ex = guided_exploration(obj_name, suggestion, seed=seed) if guided else exploration(obj_name, seed=seed)
+    contacts = ContactSet()
+    for t_s, xyz, covered in explore_intervals(ex, obj_name, seed, max_s):
+        contacts.add(xyz)
+        if covered.mean() >= target:
+            return t_s, int(getattr(ex, "guided_strokes", 0))
+        if guided:
+            suggestion.publish(estimate(contacts.points(), table_cm=VIRTUAL_TABLE_CM))
+    return math.inf, int(getattr(ex, "guided_strokes", 0))
+
+
+def explore_intervals(
+    ex: Exploration, obj_name: str, seed: int, max_s: float = GUIDED_MAX_S
+) -> Iterator[tuple[float, np.ndarray, np.ndarray]]:
+    """Run `ex` one update interval at a time: (end of the interval s, its samples (N, 3) tracker cm,
+    which of the true surface points (`_truth_points`) a contact has come within TOUCH_CM of so far
+    (P,) bool, updated in place) for each interval up to `max_s`. Positions are asked for in time
+    order, so a guided hand plans each stroke from what its guide knew by then."""
     truth_pts = _truth_points(obj_name, seed)
     covered = np.zeros(truth_pts.shape[0], dtype=bool)
-    contacts = ContactSet()
     n_per = round(INTERVAL_S * RATE_HZ)
     k = 0
     while (k + 1) * INTERVAL_S <= max_s + 1e-9:
         t = (k * n_per + np.arange(n_per)) / RATE_HZ
         xyz = _samples(ex, t, seed, NOISE_CM)
-        contacts.add(xyz)
         touching = np.repeat(np.asarray(ex.in_contact(t)), len(ex.stations))
         if touching.any():
             todo = ~covered
             d, _ = cKDTree(xyz[touching]).query(truth_pts[todo], k=1, distance_upper_bound=TOUCH_CM * 1.001)
             covered[np.flatnonzero(todo)[np.asarray(d) <= TOUCH_CM]] = True
         k += 1
-        if covered.mean() >= target:
-            return k * INTERVAL_S, int(getattr(ex, "guided_strokes", 0))
-        if guided:
-            suggestion.publish(estimate(contacts.points(), table_cm=VIRTUAL_TABLE_CM))
-    return math.inf, int(getattr(ex, "guided_strokes", 0))
+        yield k * INTERVAL_S, xyz, covered
 
 
 def guided_rows(

@@ -66,28 +66,17 @@ def _best_stroke(ex: Exploration, uncovered: np.ndarray) -> tuple[np.ndarray, np
 
 def oracle_time(name: str, seed: int, max_s: float = ce.GUIDED_MAX_S) -> float:
     """Seconds to `ce.GUIDED_TARGET` true coverage with the truth-knowing guide (inf: not within max_s)."""
-    covered: list[np.ndarray] = []
     truth = ce._truth_points(name, seed)
+    known: list[np.ndarray] = []  # what was covered when the last interval ended
 
     def guide(t_s: float) -> tuple[np.ndarray, np.ndarray, float] | None:
-        return _best_stroke(ex, truth[~covered[-1]]) if covered else None
+        return _best_stroke(ex, truth[~known[-1]]) if known else None
 
     ex = guided_exploration(name, guide, seed=seed)
-    done = np.zeros(truth.shape[0], dtype=bool)
-    n_per = round(ce.INTERVAL_S * ce.RATE_HZ)
-    k = 0
-    while (k + 1) * ce.INTERVAL_S <= max_s + 1e-9:
-        t = (k * n_per + np.arange(n_per)) / ce.RATE_HZ
-        xyz = ce._samples(ex, t, seed, ce.NOISE_CM)
-        touching = np.repeat(np.asarray(ex.in_contact(t)), len(ex.stations))
-        if touching.any():
-            todo = ~done
-            d, _ = cKDTree(xyz[touching]).query(truth[todo], k=1, distance_upper_bound=TOUCH_CM * 1.001)
-            done[np.flatnonzero(todo)[np.asarray(d) <= TOUCH_CM]] = True
-        k += 1
-        if done.mean() >= ce.GUIDED_TARGET:
-            return k * ce.INTERVAL_S
-        covered.append(done.copy())
+    for t_s, _xyz, covered in ce.explore_intervals(ex, name, seed, max_s):
+        if covered.mean() >= ce.GUIDED_TARGET:
+            return t_s
+        known.append(covered.copy())
     return math.inf
 
 
