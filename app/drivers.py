@@ -24,8 +24,8 @@ def config_driver(
     raw_sink: Callable[[bytes], Any] | None = None,
 ) -> LibertyDriver:
     """A driver on `url` with every setting from `cfg`; the keyword arguments override the config's
-    stations, polling rate (Hz), continuous rate (Hz; given, it streams whatever the config says)
-    and orientation (quaternions)."""
+    stations, polling rate (Hz), continuous output rate (Hz: given, the unit streams at it whatever
+    the config says) and orientation (quaternions)."""
     from devices.driver import LibertyDriver
 
     return LibertyDriver(

@@ -328,15 +328,17 @@ class Session:
 
     def _check_tip_offsets(self, event: DeviceEvent) -> None:
         """A stylus already reports its tip (its factory offset, section 7): a configured offset for
-        the same station would move the contact point a second time. Said once per station, on the
-        progress line and in the summary; the samples are mapped as configured."""
+        the same station would move the contact point a second time. Said once per station (a
+        reconnect reads the offsets again), in the log and in the summary; the samples are mapped
+        as configured."""
         cfg = self.mapper.preprocessor.cfg
         stylus = {int(st) for st in event.data.get("stylus_stations", [])}
         for st, unit in zip(event.data.get("stations", []), event.data.get("offsets_cm", []), strict=False):
-            mine = cfg.tip_offset(int(st))
-            if mine is None or int(st) not in cfg.fingers or int(st) not in stylus or st in self._tip_warned:
+            st = int(st)
+            mine = cfg.tip_offset(st)
+            if mine is None or st not in cfg.fingers or st not in stylus or st in self._tip_warned:
                 continue
-            self._tip_warned.add(int(st))
+            self._tip_warned.add(st)
             msg = (
                 f"station {st}: the unit already reports its tip (factory offset "
                 f"({', '.join(f'{float(v):.3f}' for v in unit)}) cm, a stylus) and the config adds "
@@ -345,7 +347,6 @@ class Session:
             )
             log.warning("%s", msg)
             self.result.warnings.append(msg)
-            self._note = f"TIP OFFSET TWICE on station {st}"
 
     def _report_progress(self, *, final: bool) -> None:
         if self.progress is None:
