@@ -77,10 +77,13 @@ class SharedSuggestion:
 
 
 def _estimate(points: np.ndarray, up: np.ndarray, table_cm: float | None) -> CoverageEstimate:
+    """The estimate of a live session's contacts (in the background, or at the final update)."""
     return estimate(points, up=up, table_cm=table_cm)
 
 
 def _mesh(points: np.ndarray, full: bool, up: np.ndarray) -> tuple[SurfaceMesh, bool]:
+    """The mesh of a live session's contacts and whether they were all of them (in the
+    background, or at the final update)."""
     return reconstruct(points, thinned=True, up=up), full
 
 
@@ -223,7 +226,7 @@ class LiveCoverage:
             self._est_wall, self._est_samples = now, n
             job = (self.contacts.points(), self.up, self.table_ws_cm)
             if final:
-                new_est = self._keep_estimate(estimate(job[0], up=job[1], table_cm=job[2]))
+                new_est = self._keep_estimate(_estimate(*job))
                 self._est_cost_s = time.monotonic() - now
             else:
                 self._estimator.start(_estimate, *job)
@@ -235,8 +238,8 @@ class LiveCoverage:
                 points = self.live_surface_contacts()
                 full = points.shape[0] == len(self.contacts)
                 if final:
-                    new_surf = reconstruct(points, thinned=True, up=self.up)
-                    self._surf_full, self._surf_cost_s = full, time.monotonic() - now
+                    new_surf, self._surf_full = _mesh(points, full, self.up)
+                    self._surf_cost_s = time.monotonic() - now
                     self.surface = new_surf
                 else:
                     self._builder.start(_mesh, points, full, self.up)

@@ -240,15 +240,15 @@ class RerunOutput:
         # ever: it waits in a thread of its own, for a while, and the session goes on to its end
         closer = threading.Thread(target=finish, name="graspmap-rerun-close", daemon=True)
         closer.start()
+        hurried = hurry or (lambda: False)
         deadline = time.monotonic() + CLOSE_S
-        while closer.is_alive() and time.monotonic() < deadline and not (hurry is not None and hurry()):
+        while closer.is_alive() and time.monotonic() < deadline and not hurried():
             closer.join(0.1)
         if closer.is_alive():
             rr.unregister_shutdown()  # its exit hook would wait on the same stuck writer
-            hurried = hurry is not None and hurry()
             errors.append(
                 "stopped waiting for Rerun (Ctrl-C)"
-                if hurried
+                if hurried()
                 else f"Rerun did not finish writing within {CLOSE_S:g} s"
             )
             log.warning("Rerun stream: %s", errors[-1])

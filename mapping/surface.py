@@ -129,19 +129,21 @@ def _ball_matrix(tree: cKDTree, x: np.ndarray, radius_cm: float, chunk: int = 81
     return csr_matrix((np.ones(idx.size), idx, indptr), shape=(x.shape[0], tree.n))
 
 
-def contact_normals(points: np.ndarray, radius_cm: float = NORMAL_RADIUS_CM) -> np.ndarray:
+def contact_normals(
+    points: np.ndarray, radius_cm: float = NORMAL_RADIUS_CM, tree: cKDTree | None = None
+) -> np.ndarray:
     """(N, 3) unit normals of (N, 3) contacts: the least principal axis of the neighbours within
     `radius_cm`, turned away from the object.
 
     Outwards is judged twice: away from the mean of the contacts within three times the radius
     (inside a thin neck or round a corner that mean lies inside), and away from the centre of all
     contacts (on a flat face the local mean lies on the face); then each normal takes the side
-    most of its neighbours agree on.
+    most of its neighbours agree on. tree: a `cKDTree` of exactly these points, if the caller has one.
     """
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     centre = p.mean(axis=0)
     c = p - centre  # centred: the one-pass covariance below loses nothing to the offset
-    tree = cKDTree(p)
+    tree = cKDTree(p) if tree is None else tree
     ball = _ball_matrix(tree, p, radius_cm)
     n = np.asarray(ball.sum(axis=1)).ravel()
     iu = np.triu_indices(3)
@@ -161,10 +163,9 @@ def contact_normals(points: np.ndarray, radius_cm: float = NORMAL_RADIUS_CM) -> 
     # three radii of each other on a long session's surface, a few hundred voxels do
     coarse = ContactSet(WIDE_VOXEL_CM)
     coarse.add(c)
+    voxel_means = coarse.points()
     weight = coarse.counts().astype(np.float64)[:, None]
-    wide = _ball_matrix(cKDTree(coarse.points()), c, 3.0 * radius_cm) @ np.hstack(
-        [coarse.points() * weight, weight]
-    )
+    wide = _ball_matrix(cKDTree(voxel_means), c, 3.0 * radius_cm) @ np.hstack([voxel_means * weight, weight])
     local_mean = wide[:, :3] / np.maximum(wide[:, 3:], 1.0)
     away = c / np.maximum(np.linalg.norm(c, axis=1, keepdims=True), 1e-9)
     score = np.einsum("ij,ij->i", normals, c - local_mean) + 0.5 * np.einsum("ij,ij->i", normals, away)
@@ -203,10 +204,11 @@ def reconstruct(
         return _empty(int(p.shape[0]))
     from skimage.measure import marching_cubes  # imported here: only the surface needs it
 
-    normals = contact_normals(p)
+    tree = cKDTree(p)
+    normals = contact_normals(p, tree=tree)
     # each tangent plane passes through the mean of its neighbourhood along the normal: the tracker
     # noise averages out there, and the planes need no blending that would round convex edges out
-    origins = _plane_origins(p, normals)
+    origins = _plane_origins(p, normals, tree)
     pad = support_cm + 2.0 * step_cm
     lo = p.min(axis=0) - pad
     shape = tuple(int(v) for v in np.ceil((p.max(axis=0) + pad - lo) / step_cm).astype(int) + 1)
@@ -214,7 +216,6 @@ def reconstruct(
         np.meshgrid(*(lo[a] + step_cm * np.arange(shape[a]) for a in range(3)), indexing="ij"), -1
     )
     g = grid.reshape(-1, 3)
-    tree = cKDTree(p)
     field, near = _plane_field(g, origins, normals, tree, support_cm)
     vol = field.reshape(shape)
     mask = near.reshape(shape)
@@ -239,10 +240,12 @@ def reconstruct(
     return _drop_small_pieces(mesh, MIN_PIECE_CM2)
 
 
-def _plane_origins(p: np.ndarray, normals: np.ndarray, radius_cm: float = PLANE_RADIUS_CM) -> np.ndarray:
+def _plane_origins(
+    p: np.ndarray, normals: np.ndarray, tree: cKDTree, radius_cm: float = PLANE_RADIUS_CM
+) -> np.ndarray:
     """(N, 3) each contact moved along its normal to the mean offset of its neighbours' within
-    `radius_cm` (the plane's point, denoised across the surface only)."""
-    ball = _ball_matrix(cKDTree(p), p, radius_cm)
+    `radius_cm` (the plane's point, denoised across the surface only); tree: a `cKDTree` of p."""
+    ball = _ball_matrix(tree, p, radius_cm)
     c = p - p[0]
     mean = (ball @ c) / np.asarray(ball.sum(axis=1))
     offset = np.einsum("ij,ij->i", mean - c, normals)
