@@ -175,6 +175,7 @@ def _in_large_groups(p: np.ndarray, keep: np.ndarray) -> np.ndarray:
     cells = ijk[first]
     pairs = cKDTree(cells.astype(np.float64)).query_pairs(1.8, output_type="ndarray")
     # connected groups: each cell takes the lowest label among its neighbours until none changes
+    # (scipy.sparse.csgraph.connected_components would too, but importing it costs `map` 45 ms)
     group = np.arange(cells.shape[0])
     while pairs.size:
         low = np.minimum(group[pairs[:, 0]], group[pairs[:, 1]])
