@@ -529,10 +529,10 @@ class VirtualLiberty:
         f_n = len(frames)
         contact = np.asarray(self.exploration.in_contact(t_sess)) & self.contact
         scale = 1.0 if self.metric else 1.0 / CM_PER_INCH
-        # everything numeric is computed per station for all cycles at once, then turned into
-        # plain floats: the per-record loop only packs bytes
+        # everything numeric is computed for all stations of all cycles at once (F, S, ...; numpy's
+        # cost is per call, not per element), then turned into plain floats: the per-record loop
+        # only packs bytes
         noise = self._cycle_noise(serials)
-        # all stations of all cycles at once (F, S, ...): numpy's cost is per call, not per element
         col = np.array([st - 1 for st in stations])
         pos = np.stack([truth[st][0] for st in stations], axis=1)
         rot = np.stack([truth[st][1] for st in stations], axis=1)
