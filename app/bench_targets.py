@@ -132,12 +132,13 @@ def end_to_end(n: int, tmp: Path, repeat: int) -> dict[str, Any]:
     repeat = max(repeat, E2E_REPEAT) if n <= 2_000_000 else 1
     mine = [sys.executable, "-m", "app", "map", str(csv), "--no-progress"]
     theirs = [sys.executable, "-c", OCTOMAP_SCRIPT, str(csv)] if octomap_available() else None
-    runs: dict[str, list[dict[str, Any]]] = {"ours": [], "script": []}
+    our_runs: list[dict[str, Any]] = []
+    script_runs: list[dict[str, Any]] = []
     for _ in range(repeat):
-        runs["ours"].append(_run_measured(mine))
+        our_runs.append(_run_measured(mine))
         if theirs is not None:
-            runs["script"].append(_run_measured(theirs))
-    ours = min(runs["ours"], key=lambda r: r["wall_s"])
+            script_runs.append(_run_measured(theirs))
+    ours = min(our_runs, key=lambda r: r["wall_s"])
     peak = _run_measured([sys.executable, "-c", _PEAK_WRAPPER, "app", "map", str(csv), "--no-progress"])
     row: dict[str, Any] = {
         "samples": n,
@@ -149,8 +150,8 @@ def end_to_end(n: int, tmp: Path, repeat: int) -> dict[str, Any]:
         "ratio": None,
         "runs_each": repeat,
     }
-    if runs["script"]:
-        script = min(runs["script"], key=lambda r: r["wall_s"])
+    if script_runs:
+        script = min(script_runs, key=lambda r: r["wall_s"])
         row["script_s"] = script["wall_s"]
         row["script_peak_bytes"] = script["peak_bytes"]
         row["ratio"] = ours["wall_s"] / script["wall_s"]
