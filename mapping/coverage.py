@@ -446,10 +446,17 @@ def _arcs(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """For each row of `w` (K, A), unexplored area per azimuth bin (A bins round the axis): the
     shortest arc holding all but the nearly empty bins (under `ARC_TRIM_SHARE` of the row's mean),
     as (first bin (K,), number of bins (K,)) — a stroke round the object that covers the row."""
-    n_k, n = w.shape
-    empty = w <= ARC_TRIM_SHARE * w.sum(axis=1, keepdims=True) / n
+    n = w.shape[1]
+    return arc_around_gaps(w <= ARC_TRIM_SHARE * w.sum(axis=1, keepdims=True) / n)
+
+
+def arc_around_gaps(empty: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For each row of `empty` (K, A) bool, bins round the axis with nothing to touch: the arc that
+    leaves out the widest run of them, wrapping round, as (first bin (K,), number of bins (K,)); a
+    row with nothing but empty bins is the whole circle."""
+    empty = np.array(empty, dtype=bool)
+    n_k, n = empty.shape
     empty[empty.all(axis=1)] = False
-    # the widest run of empty bins, wrapping round, is what the stroke leaves out
     run = np.zeros(n_k, dtype=np.int64)
     best = np.zeros(n_k, dtype=np.int64)
     end = np.zeros(n_k, dtype=np.int64)

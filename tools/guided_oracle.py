@@ -20,7 +20,7 @@ from scipy.spatial import cKDTree
 
 from app import coverage_eval as ce
 from devices.virtual.hand import Exploration, guided_exploration
-from mapping.coverage import TOUCH_CM
+from mapping.coverage import TOUCH_CM, arc_around_gaps
 
 #: Contour heights are tried every this many cm, azimuths in this many steps.
 S_STEP_CM = 0.5
@@ -48,15 +48,9 @@ def _best_stroke(ex: Exploration, uncovered: np.ndarray) -> tuple[np.ndarray, np
             best = (got, float(s), per_theta)
     assert best is not None
     _, s_best, per_theta = best
-    # the arc to sweep: everything but the longest run of azimuths that touch nothing new
-    empty = np.concatenate([per_theta == 0, per_theta == 0])
-    run = longest = end = 0
-    for i, e in enumerate(empty):
-        run = run + 1 if e else 0
-        if run > longest:
-            longest, end = min(run, N_THETA), i
-    first = (end + 1) % N_THETA if longest else 0
-    count = N_THETA - longest
+    # the arc to sweep: everything but the widest run of azimuths that touch nothing new
+    first_k, count_k = arc_around_gaps(per_theta[None, :] == 0)
+    first, count = int(first_k[0]), int(count_k[0])
     mid = (first + 0.5 * count) * 2.0 * math.pi / N_THETA
     tip = obj.surface_at(np.array(s_best), np.array(mid))
     centre = obj.base_centre_cm.copy()
